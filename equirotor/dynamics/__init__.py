@@ -1,0 +1,11 @@
+"""Batched quadrotor rigid-body dynamics (SPEC section 2): parameters, state, mixer and saturation,
+RK4 integration on SO(3), domain randomisation and optional realism models."""
+from .params import ParamError, QuadParams
+from .state import QuadState
+from .mixer import motor_thrusts, saturate, wrench_from_thrusts
+from .integrate import Disturbance, dynamics_rhs, step
+
+__all__ = [
+    "ParamError", "QuadParams", "QuadState", "motor_thrusts", "saturate", "wrench_from_thrusts",
+    "Disturbance", "dynamics_rhs", "step",
+]

@@ -1,0 +1,70 @@
+"""Motor mixer and saturation (SPEC section 2, paper eq. mixer).
+
+Motor thrusts T = (T1..T4) [N] relate to total thrust f [N] and body moments M [N m] by
+    T1 = (f + 2 M2/d - M3/c_tf)/4,  T2 = (f - 2 M1/d + M3/c_tf)/4,
+    T3 = (f - 2 M2/d - M3/c_tf)/4,  T4 = (f + 2 M1/d + M3/c_tf)/4,
+and inversely f = sum T, M1 = d (T4 - T2), M2 = d (T1 - T3), M3 = c_tf (T2 + T4 - T1 - T3).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .params import QuadParams
+
+__all__ = ["motor_thrusts", "wrench_from_thrusts", "saturate", "check_wrench"]
+
+
+def check_wrench(f, M, n: int | None = None):
+    """Validate a commanded wrench: f of shape (N,), M of shape (N, 3), all finite. Returns float64 arrays."""
+    f = np.asarray(f, dtype=np.float64)
+    M = np.asarray(M, dtype=np.float64)
+    if f.ndim != 1:
+        raise ValueError(f"thrust f must have shape (N,), got {f.shape}")
+    if M.shape != (f.shape[0], 3):
+        raise ValueError(f"moment M must have shape (N, 3) = ({f.shape[0]}, 3), got {M.shape}")
+    if n is not None and f.shape[0] != n:
+        raise ValueError(f"thrust f has {f.shape[0]} vehicles but the state has {n}")
+    if not np.isfinite(f).all():
+        raise ValueError("thrust f contains NaN or infinite values")
+    if not np.isfinite(M).all():
+        raise ValueError("moment M contains NaN or infinite values")
+    return f, M
+
+
+def motor_thrusts(f, M, params: QuadParams) -> np.ndarray:
+    """Per-motor thrusts T [N], shape (N, 4), for total thrust f (N,) and body moments M (N, 3)."""
+    f, M = check_wrench(f, M)
+    p = params.broadcast(f.shape[0])
+    a = 2.0 * M[:, 0] / p["d"]
+    b = 2.0 * M[:, 1] / p["d"]
+    c = M[:, 2] / p["c_tf"]
+    return 0.25 * np.stack([f + b - c, f - a + c, f - b - c, f + a + c], axis=1)
+
+
+def wrench_from_thrusts(T, params: QuadParams):
+    """Inverse mixer: total thrust f (N,) [N] and body moments M (N, 3) [N m] from motor thrusts T (N, 4)."""
+    T = np.asarray(T, dtype=np.float64)
+    if T.ndim != 2 or T.shape[1] != 4:
+        raise ValueError(f"motor thrusts T must have shape (N, 4), got {T.shape}")
+    p = params.broadcast(T.shape[0])
+    f = T.sum(axis=1)
+    M = np.stack(
+        [p["d"] * (T[:, 3] - T[:, 1]), p["d"] * (T[:, 0] - T[:, 2]), p["c_tf"] * (T[:, 1] + T[:, 3] - T[:, 0] - T[:, 2])],
+        axis=1,
+    )
+    return f, M
+
+
+def saturate(f, M, params: QuadParams):
+    """The wrench the motors can actually produce.
+
+    Mixes (f, M) into motor thrusts, clips each to [T_min, T_max] and mixes back.
+
+    Returns:
+        (f_applied (N,), M_applied (N, 3), T (N, 4)) with T the clipped motor thrusts [N].
+    """
+    T = motor_thrusts(f, M, params)
+    p = params.broadcast(T.shape[0])
+    T = np.clip(T, p["T_min"][:, None], p["T_max"][:, None])
+    fa, Ma = wrench_from_thrusts(T, params)
+    return fa, Ma, T
