@@ -4,8 +4,9 @@ from .params import ParamError, QuadParams
 from .state import QuadState
 from .mixer import motor_thrusts, saturate, wrench_from_thrusts
 from .integrate import Disturbance, dynamics_rhs, step
+from .randomize import RandomizationRanges, randomize_params
 
 __all__ = [
     "ParamError", "QuadParams", "QuadState", "motor_thrusts", "saturate", "wrench_from_thrusts",
-    "Disturbance", "dynamics_rhs", "step",
+    "Disturbance", "dynamics_rhs", "step", "RandomizationRanges", "randomize_params",
 ]

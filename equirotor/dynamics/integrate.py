@@ -157,6 +157,46 @@ def _vec3(name: str, a, n: int) -> np.ndarray:
     return a
 
 
+def _check_dt(dt) -> float:
+    if type(dt) is float and 0.0 < dt < np.inf:  # fast path for the common case
+        return dt
+    try:
+        val = float("nan") if isinstance(dt, (str, bytes)) else float(dt)
+    except (TypeError, ValueError):
+        val = float("nan")
+    if np.ndim(dt) != 0 or not (np.isfinite(val) and val > 0):
+        raise ValueError(f"dt must be a finite positive number of seconds, got {dt!r}")
+    return val
+
+
+_F64 = np.dtype(np.float64)
+
+
+def _check_buffers(s: QuadState, n: int, what: str, write: bool) -> None:
+    # The compiled kernel indexes without bounds checks: a field resized after construction would
+    # read or write out of bounds.
+    try:  # fast path (this runs on every step; N = 1 steps cost ~10 us in total)
+        x, v, R, W = s.x, s.v, s.R, s.Omega
+        if (
+            x.shape == (n, 3) and v.shape == (n, 3) and R.shape == (n, 3, 3) and W.shape == (n, 3)
+            and x.dtype is _F64 and v.dtype is _F64 and R.dtype is _F64 and W.dtype is _F64
+            and (not write or (x.flags.writeable and v.flags.writeable and R.flags.writeable and W.flags.writeable))
+        ):
+            return
+    except AttributeError:
+        pass
+    for name, shape in (("x", (n, 3)), ("v", (n, 3)), ("R", (n, 3, 3)), ("Omega", (n, 3))):
+        a = getattr(s, name)
+        if (
+            not isinstance(a, np.ndarray) or a.shape != shape or a.dtype != np.float64
+            or (write and not a.flags.writeable)
+        ):
+            raise ValueError(
+                f"{what}.{name} must be a {'writeable ' if write else ''}float64 array of shape {shape}, got "
+                f"{getattr(a, 'dtype', type(a).__name__)} {getattr(a, 'shape', '')}"
+            )
+
+
 def step(
     state: QuadState,
     f,
@@ -184,15 +224,17 @@ def step(
         The state after ``dt``.
     """
     n = state.n
+    _check_buffers(state, n, "state", write=False)
     f, M = check_wrench(f, M, n)
-    if not (np.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt must be a finite positive number of seconds, got {dt!r}")
+    dt = _check_dt(dt)
     p = params.broadcast(n)
     d = disturbance or Disturbance()
     if out is None:
         out = QuadState(np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3, 3)), np.empty((n, 3)))
+    else:
+        _check_buffers(out, n, "out", write=True)
     _rk4_batch(
-        state.x, state.v, state.R, state.Omega, f, M, p["m"], p["J"], float(params.g), float(dt),
+        state.x, state.v, state.R, state.Omega, f, M, p["m"], p["J"], float(params.g), dt,
         p["drag_lin"], p["drag_quad"], _vec3("wind", d.wind, n), _vec3("force", d.force, n),
         _vec3("torque", d.torque, n), out.x, out.v, out.R, out.Omega,
     )

@@ -7,6 +7,7 @@ and inversely f = sum T, M1 = d (T4 - T2), M2 = d (T1 - T3), M3 = c_tf (T2 + T4 
 """
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from .params import QuadParams
@@ -46,6 +47,8 @@ def wrench_from_thrusts(T, params: QuadParams):
     T = np.asarray(T, dtype=np.float64)
     if T.ndim != 2 or T.shape[1] != 4:
         raise ValueError(f"motor thrusts T must have shape (N, 4), got {T.shape}")
+    if not np.isfinite(T).all():
+        raise ValueError("motor thrusts T contain NaN or infinite values")
     p = params.broadcast(T.shape[0])
     f = T.sum(axis=1)
     M = np.stack(
@@ -63,8 +66,28 @@ def saturate(f, M, params: QuadParams):
     Returns:
         (f_applied (N,), M_applied (N, 3), T (N, 4)) with T the clipped motor thrusts [N].
     """
-    T = motor_thrusts(f, M, params)
-    p = params.broadcast(T.shape[0])
-    T = np.clip(T, p["T_min"][:, None], p["T_max"][:, None])
-    fa, Ma = wrench_from_thrusts(T, params)
+    f, M = check_wrench(f, M)
+    n = f.shape[0]
+    p = params.broadcast(n)
+    fa, Ma, T = np.empty(n), np.empty((n, 3)), np.empty((n, 4))
+    # fused kernel: at small N the numpy formulation costs ~25 us of dispatch per call
+    _saturate_kernel(f, M, p["d"], p["c_tf"], p["T_min"], p["T_max"], fa, Ma, T)
     return fa, Ma, T
+
+
+@numba.njit(cache=True)
+def _saturate_kernel(f, M, d, c_tf, T_min, T_max, fa, Ma, T):
+    for i in range(f.shape[0]):
+        a = 2.0 * M[i, 0] / d[i]
+        b = 2.0 * M[i, 1] / d[i]
+        c = M[i, 2] / c_tf[i]
+        T[i, 0] = 0.25 * (f[i] + b - c)
+        T[i, 1] = 0.25 * (f[i] - a + c)
+        T[i, 2] = 0.25 * (f[i] - b - c)
+        T[i, 3] = 0.25 * (f[i] + a + c)
+        for j in range(4):
+            T[i, j] = min(max(T[i, j], T_min[i]), T_max[i])
+        fa[i] = T[i, 0] + T[i, 1] + T[i, 2] + T[i, 3]
+        Ma[i, 0] = d[i] * (T[i, 3] - T[i, 1])
+        Ma[i, 1] = d[i] * (T[i, 0] - T[i, 2])
+        Ma[i, 2] = c_tf[i] * (T[i, 1] + T[i, 3] - T[i, 0] - T[i, 2])

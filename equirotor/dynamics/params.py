@@ -17,8 +17,15 @@ class ParamError(ValueError):
     """A parameter is outside its allowed range; the message names the field and the range."""
 
 
+def _as_float_array(name: str, value) -> np.ndarray:
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ParamError(f"QuadParams.{name} must be a real number or array of them, got {value!r}") from None
+
+
 def _check_positive(name: str, value) -> None:
-    arr = np.asarray(value, dtype=float)
+    arr = _as_float_array(name, value)
     if not np.all(np.isfinite(arr)):
         raise ParamError(f"QuadParams.{name} must be finite, got {value!r}")
     if np.any(arr <= 0.0):
@@ -54,24 +61,19 @@ class QuadParams:
     drag_quad: float | np.ndarray = 0.0
 
     def __post_init__(self) -> None:
-        J = np.asarray(self.J, dtype=float)
+        J = _as_float_array("J", self.J)
         if J.shape[-1:] != (3,) or J.ndim > 2:
             raise ParamError(f"QuadParams.J must have shape (3,) or (N, 3), got shape {J.shape}")
         object.__setattr__(self, "J", J)
-        for name in ("m", "d", "c_tf", "g"):
-            _check_positive(name, getattr(self, name))
-        _check_positive("J", J)
-        c_tw = np.asarray(self.c_tw, dtype=float)
-        if not np.all(np.isfinite(c_tw)) or np.any(c_tw <= 1.0):
-            raise ParamError(f"QuadParams.c_tw must be finite and > 1 (able to hover), got {self.c_tw!r}")
-        for name in ("T_min", "drag_lin", "drag_quad"):
-            arr = np.asarray(getattr(self, name), dtype=float)
-            if not np.all(np.isfinite(arr)) or np.any(arr < 0.0):
-                raise ParamError(f"QuadParams.{name} must be finite and >= 0, got {getattr(self, name)!r}")
-        if np.any(np.asarray(self.T_min) >= np.asarray(self.T_max)):
-            raise ParamError(
-                f"QuadParams.T_min must be below T_max = c_tw m g / 4 = {self.T_max!r}, got {self.T_min!r}"
-            )
+        # Shapes first: the range checks below compare fields with each other (T_min vs T_max).
+        if _as_float_array("g", self.g).ndim != 0:
+            raise ParamError(f"QuadParams.g must be a scalar, got {self.g!r}")
+        for f in dataclasses.fields(self):
+            if f.name not in ("J", "g") and _as_float_array(f.name, getattr(self, f.name)).ndim > 1:
+                raise ParamError(
+                    f"QuadParams.{f.name} must be a scalar or a per-vehicle array of shape (N,), "
+                    f"got shape {np.shape(getattr(self, f.name))}"
+                )
         n = self.batch_size
         if n is not None:
             for f in dataclasses.fields(self):
@@ -79,11 +81,25 @@ class QuadParams:
                 expect = (n, 3) if f.name == "J" else (n,)
                 if a.ndim > 0 and a.shape not in (expect, (3,) if f.name == "J" else ()):
                     raise ParamError(f"QuadParams.{f.name} has shape {a.shape}, expected {expect} or scalar")
+        for name in ("m", "d", "c_tf", "g"):
+            _check_positive(name, getattr(self, name))
+        _check_positive("J", J)
+        c_tw = _as_float_array("c_tw", self.c_tw)
+        if not np.all(np.isfinite(c_tw)) or np.any(c_tw <= 1.0):
+            raise ParamError(f"QuadParams.c_tw must be finite and > 1 (able to hover), got {self.c_tw!r}")
+        for name in ("T_min", "drag_lin", "drag_quad"):
+            arr = _as_float_array(name, getattr(self, name))
+            if not np.all(np.isfinite(arr)) or np.any(arr < 0.0):
+                raise ParamError(f"QuadParams.{name} must be finite and >= 0, got {getattr(self, name)!r}")
+        if np.any(np.asarray(self.T_min, dtype=float) >= np.asarray(self.T_max, dtype=float)):
+            raise ParamError(
+                f"QuadParams.T_min must be below T_max = c_tw m g / 4 = {self.T_max!r}, got {self.T_min!r}"
+            )
 
     @property
     def T_max(self):
         """Maximum thrust of one motor [N]: c_tw m g / 4."""
-        return self.c_tw * self.m * self.g / 4.0
+        return np.asarray(self.c_tw, dtype=float) * np.asarray(self.m, dtype=float) * self.g / 4.0
 
     @property
     def batch_size(self) -> int | None:
@@ -100,7 +116,7 @@ class QuadParams:
     @property
     def hover_thrust(self):
         """Total thrust that balances gravity [N]: m g."""
-        return self.m * self.g
+        return np.asarray(self.m, dtype=float) * self.g
 
     def replace(self, **changes) -> "QuadParams":
         return dataclasses.replace(self, **changes)
