@@ -1,9 +1,83 @@
-"""Named trajectories. (stabilise is the training command; the others are flight tests.)"""
+"""Named trajectories: "stabilise" (the training command, SPEC section 6) and the flight tests
+"hover", "takeoff", "landing", "circle" and "figure8" (SPEC section 8).
+
+Every trajectory is a batched, analytic function of time: positions relative to the per-vehicle
+origin (inertial frame, e3 down, so "up" is -z), with exact derivatives up to snap for x_d and up to
+the second derivative for the heading b1d = (cos psi, sin psi, 0), psi = psi0 + yaw_rate t.
+
+Smooth starts use the C^4 smoothstep of degree nine,
+    s(u) = 126 u^5 - 420 u^6 + 540 u^7 - 315 u^8 + 70 u^9,   u = clip(t / T_ramp, 0, 1),
+whose first four derivatives vanish at u = 0 and u = 1. A shape multiplied by s (amplitude ramp) or
+an offset scaled by s (altitude change) therefore starts from rest with zero acceleration, jerk and
+snap, and joins the steady motion with continuous derivatives up to snap, so the reference derivatives
+a geometric controller feeds forward stay consistent everywhere.
+"""
 from __future__ import annotations
+
+import inspect
+import math
 
 import numpy as np
 
 from .base import Reference, Trajectory, register_trajectory
+
+__all__ = [
+    "Stabilise", "Hover", "Takeoff", "Landing", "Circle", "Figure8", "smoothstep_jet", "DEFAULT_YAW_RATE",
+]
+
+DEFAULT_YAW_RATE = math.radians(20.0)
+"""Heading rate of the paper's flight tests, 20 deg/s, in rad/s."""
+
+# s(u) coefficients, highest power first (np.polyval order).
+_SMOOTH9 = np.array([70.0, -315.0, 540.0, -420.0, 126.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+_SMOOTH9_DERIVS = [_SMOOTH9] + [np.polyder(_SMOOTH9, k) for k in range(1, 5)]
+_ORDER = 5  # value plus derivatives 1..4 (velocity .. snap)
+
+
+def smoothstep_jet(t, ramp_time: float) -> np.ndarray:
+    """The C^4 smoothstep s(t / ramp_time) and its time derivatives 1..4.
+
+    Args:
+        t: times [s], shape (N,).
+        ramp_time: length of the transition [s], > 0.
+
+    Returns:
+        (5, N) array: s, ds/dt [1/s], ..., d^4 s/dt^4 [1/s^4]; s = 0 for t <= 0 and 1 for t >= ramp_time.
+    """
+    u = np.clip(t / ramp_time, 0.0, 1.0)
+    inside = (t > 0.0) & (t < ramp_time)
+    out = np.empty((_ORDER,) + np.shape(t))
+    out[0] = np.polyval(_SMOOTH9, u)
+    for k in range(1, _ORDER):
+        # outside the transition the derivatives are exactly zero (the polynomial's are only to round-off)
+        out[k] = np.where(inside, np.polyval(_SMOOTH9_DERIVS[k], u) / ramp_time**k, 0.0)
+    return out
+
+
+def _leibniz(a: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Derivatives 0..4 of the product of a scalar jet a (5, N) and a vector jet p (5, N, 3)."""
+    out = np.zeros_like(p)
+    for k in range(_ORDER):
+        for i in range(k + 1):
+            out[k] += math.comb(k, i) * a[i][:, None] * p[k - i]
+    return out
+
+
+def _sinusoid_jet(amplitude: float, omega: float, t: np.ndarray, cosine: bool) -> np.ndarray:
+    """Derivatives 0..4 of amplitude * sin(omega t) (or cos), shape (5, N).
+
+    d^k/dt^k sin(w t) = w^k sin(w t + k pi/2), likewise for cos.
+    """
+    f = np.cos if cosine else np.sin
+    return np.stack([amplitude * omega**k * f(omega * t + k * math.pi / 2.0) for k in range(_ORDER)])
+
+
+def _altitude_jet(altitude: float, climb_time: float, t: np.ndarray) -> np.ndarray:
+    """Jet (5, N, 3) of the offset (0, 0, -altitude s(t / climb_time)): a smooth climb (up is -z)."""
+    jet = np.zeros((_ORDER, t.shape[0], 3))
+    if altitude != 0.0:
+        jet[:, :, 2] = -altitude * smoothstep_jet(t, climb_time)
+    return jet
 
 
 def _heading(psi, rate, acc=0.0):
@@ -14,6 +88,26 @@ def _heading(psi, rate, acc=0.0):
     b1d_dot = np.stack([-s * rate, c * rate, z], axis=1)
     b1d_ddot = np.stack([-c * rate**2 - s * acc, -s * rate**2 + c * acc, z], axis=1)
     return b1d, b1d_dot, b1d_ddot
+
+
+def _reference(origin, jet, psi, yaw_rate) -> Reference:
+    b1d, b1d_dot, b1d_ddot = _heading(psi, yaw_rate)
+    return Reference(origin + jet[0], jet[1], jet[2], jet[3], jet[4], b1d, b1d_dot, b1d_ddot)
+
+
+def _check(name: str, value, *, positive: bool = True, nonneg: bool = False) -> float:
+    """A finite float parameter; positive (> 0) or non-negative (>= 0) when asked."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"trajectory parameter {name} must be a number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise ValueError(f"trajectory parameter {name} must be finite, got {value!r}")
+    if nonneg and v < 0.0:
+        raise ValueError(f"trajectory parameter {name} must be >= 0, got {value!r}")
+    if positive and not nonneg and v <= 0.0:
+        raise ValueError(f"trajectory parameter {name} must be > 0, got {value!r}")
+    return v
 
 
 class Stabilise(Trajectory):
@@ -29,4 +123,161 @@ class Stabilise(Trajectory):
         return Reference(origin.copy(), z, z.copy(), z.copy(), z.copy(), b1d, b1d_dot, b1d_ddot)
 
 
-register_trajectory("stabilise", Stabilise)
+class Hover(Trajectory):
+    """Hold the origin while turning the heading at a constant rate.
+
+    Args:
+        yaw_rate: heading rate [rad/s], finite (default 20 deg/s); psi = psi0 + yaw_rate t.
+        duration: flight-test length [s], > 0 (default 10).
+    """
+
+    name = "hover"
+
+    def __init__(self, yaw_rate: float = DEFAULT_YAW_RATE, duration: float = 10.0):
+        self.yaw_rate = _check("yaw_rate", yaw_rate, positive=False)
+        self.duration = _check("duration", duration)
+
+    def reference(self, t, origin, psi0):
+        jet = np.zeros((_ORDER, t.shape[0], 3))
+        return _reference(origin, jet, psi0 + self.yaw_rate * t, self.yaw_rate)
+
+
+class Takeoff(Trajectory):
+    """Rise smoothly from the origin to ``height`` above it, then hold.
+
+    x_d = origin + (0, 0, -height s(t / rise_time)) with the C^4 smoothstep s (module docstring).
+
+    Args:
+        height: climb [m], > 0 (default 1.0); up is -z.
+        rise_time: duration of the climb [s], > 0 (default 3.0); peak climb rate is 2.46 height / rise_time.
+        hold_time: time held at the top [s], >= 0 (default 2.0); duration = rise_time + hold_time.
+        yaw_rate: heading rate [rad/s], finite (default 0).
+    """
+
+    name = "takeoff"
+    _sign = -1.0  # up is -z
+
+    def __init__(self, height: float = 1.0, rise_time: float = 3.0, hold_time: float = 2.0, yaw_rate: float = 0.0):
+        self.height = _check("height", height)
+        self.rise_time = _check("rise_time", rise_time)
+        self.hold_time = _check("hold_time", hold_time, nonneg=True)
+        self.yaw_rate = _check("yaw_rate", yaw_rate, positive=False)
+        self.duration = self.rise_time + self.hold_time
+
+    def reference(self, t, origin, psi0):
+        jet = np.zeros((_ORDER, t.shape[0], 3))
+        jet[:, :, 2] = self._sign * self.height * smoothstep_jet(t, self.rise_time)
+        return _reference(origin, jet, psi0 + self.yaw_rate * t, self.yaw_rate)
+
+
+class Landing(Takeoff):
+    """The reverse of :class:`Takeoff`: from the origin descend ``height`` (to the ground level, +z) and hold.
+
+    x_d = origin + (0, 0, +height s(t / rise_time)); same parameters as :class:`Takeoff`, with
+    ``rise_time`` the duration of the descent.
+    """
+
+    name = "landing"
+    _sign = +1.0
+
+
+class Circle(Trajectory):
+    """Horizontal circle about the start point at a constant altitude above it.
+
+    x_d = origin + A(t) r (cos(w t), sin(w t), 0) + (0, 0, -altitude s(t / ramp_time)), w = 2 pi / period,
+    A(t) = s(t / ramp_time): the radius is ramped in with the C^4 smoothstep (so the vehicle spirals out
+    from the start while it climbs), then ``laps`` full-radius laps follow.
+
+    Args:
+        radius: r [m], > 0 (default 1.0).
+        period: time per lap [s], > 0 (default 6.0).
+        altitude: height above the start [m], >= 0 (default 0.6).
+        ramp_time: length of the radius ramp and the climb [s], > 0 (default 3.0).
+        laps: full-radius laps after the ramp, > 0 (default 3); duration = ramp_time + laps period.
+        yaw_rate: heading rate [rad/s], finite (default 0).
+    """
+
+    name = "circle"
+
+    def __init__(self, radius: float = 1.0, period: float = 6.0, altitude: float = 0.6, ramp_time: float = 3.0,
+                 laps: float = 3.0, yaw_rate: float = 0.0):
+        self.radius = _check("radius", radius)
+        self.period = _check("period", period)
+        self.altitude = _check("altitude", altitude, nonneg=True)
+        self.ramp_time = _check("ramp_time", ramp_time)
+        self.laps = _check("laps", laps)
+        self.yaw_rate = _check("yaw_rate", yaw_rate, positive=False)
+        self.duration = self.ramp_time + self.laps * self.period
+
+    def reference(self, t, origin, psi0):
+        w = 2.0 * math.pi / self.period
+        shape = np.zeros((_ORDER, t.shape[0], 3))
+        shape[:, :, 0] = _sinusoid_jet(self.radius, w, t, cosine=True)
+        shape[:, :, 1] = _sinusoid_jet(self.radius, w, t, cosine=False)
+        jet = _leibniz(smoothstep_jet(t, self.ramp_time), shape) + _altitude_jet(self.altitude, self.ramp_time, t)
+        return _reference(origin, jet, psi0 + self.yaw_rate * t, self.yaw_rate)
+
+
+class Figure8(Trajectory):
+    """The paper's figure-eight (Lissajous) flight test (SPEC section 8).
+
+    x_d = origin + A(t) (ax sin(2 w t), ay (cos(w t) - 1), 0) + (0, 0, -altitude s(t / ramp_time)),
+    w = 2 pi / period, A(t) = s(t / ramp_time) with the C^4 smoothstep (module docstring): the amplitude
+    is ramped in over the first ``ramp_time`` seconds while the vehicle climbs to ``altitude`` above
+    the start; the phase runs from t = 0, so after the ramp ``laps`` full-amplitude laps follow and
+    duration = ramp_time + laps period (defaults: 3 + 3 x 9 = 30 s). The curve passes through the start
+    point (t = 0, 9, 18 ... s). Heading psi = psi0 + yaw_rate t.
+
+    Args:
+        ax: amplitude along e1 [m], > 0 (default 1.0).
+        ay: amplitude along e2 [m], > 0 (default 1.5).
+        period: time per lap, 2 pi / w [s], > 0 (default 9.0).
+        altitude: height above the start [m], >= 0 (default 0.6).
+        ramp_time: length of the amplitude ramp and the climb [s], > 0 (default 3.0).
+        laps: full-amplitude laps after the ramp, > 0 (default 3).
+        yaw_rate: heading rate [rad/s], finite (default 20 deg/s).
+    """
+
+    name = "figure8"
+
+    def __init__(self, ax: float = 1.0, ay: float = 1.5, period: float = 9.0, altitude: float = 0.6,
+                 ramp_time: float = 3.0, laps: float = 3.0, yaw_rate: float = DEFAULT_YAW_RATE):
+        self.ax = _check("ax", ax)
+        self.ay = _check("ay", ay)
+        self.period = _check("period", period)
+        self.altitude = _check("altitude", altitude, nonneg=True)
+        self.ramp_time = _check("ramp_time", ramp_time)
+        self.laps = _check("laps", laps)
+        self.yaw_rate = _check("yaw_rate", yaw_rate, positive=False)
+        self.duration = self.ramp_time + self.laps * self.period
+
+    def reference(self, t, origin, psi0):
+        w = 2.0 * math.pi / self.period
+        shape = np.zeros((_ORDER, t.shape[0], 3))
+        shape[:, :, 0] = _sinusoid_jet(self.ax, 2.0 * w, t, cosine=False)
+        shape[:, :, 1] = _sinusoid_jet(self.ay, w, t, cosine=True)
+        shape[0, :, 1] -= self.ay
+        jet = _leibniz(smoothstep_jet(t, self.ramp_time), shape) + _altitude_jet(self.altitude, self.ramp_time, t)
+        return _reference(origin, jet, psi0 + self.yaw_rate * t, self.yaw_rate)
+
+
+def _factory(cls):
+    """Factory that rejects unknown parameter names with a ValueError listing the allowed ones."""
+    allowed = [k for k in inspect.signature(cls.__init__).parameters if k != "self"]
+    if cls.__init__ is object.__init__:
+        allowed = []
+
+    def make(**kwargs) -> Trajectory:
+        unknown = sorted(set(kwargs) - set(allowed))
+        if unknown:
+            raise ValueError(
+                f"trajectory {cls.name!r} has no parameter(s) {unknown}; allowed: {allowed or 'none'}"
+            )
+        return cls(**kwargs)
+
+    make.__doc__ = cls.__doc__
+    return make
+
+
+for _cls in (Stabilise, Hover, Takeoff, Landing, Circle, Figure8):
+    register_trajectory(_cls.name, _factory(_cls))

@@ -1,0 +1,167 @@
+"""Flight tests: fly N vehicles on a named trajectory with any controller and log everything.
+
+The controller is anything with the :class:`equirotor.control.Controller` interface,
+``controller(state, ref, dt) -> (f (N,), M (N, 3))`` plus an optional ``reset(n, rng)``: a classical
+controller, or a learned policy wrapper that builds its observations (and keeps its integral terms)
+from the state and reference it is given. Per step of ``dt``:
+
+    ref_k = trajectory(t_k)                      (evaluated for the whole flight up front)
+    f_cmd, M_cmd = controller(state_k, ref_k, dt)
+    f, M, T = saturate(f_cmd, M_cmd)             (or f, M = f_cmd, M_cmd with saturate=False)
+    state_{k+1} = step(state_k, f, M)            (RK4 on SO(3), zero-order hold)
+
+and the SPEC-3 errors of the logged states are computed in one batched pass after the flight.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..control import get_controller
+from ..dynamics import QuadParams, QuadState, motor_thrusts, saturate as saturate_wrench, step
+from ..tasks import Reference, get_trajectory, tracking_errors
+from .flightlog import FlightLog
+
+__all__ = ["fly", "initial_state"]
+
+_REF_FIELDS = ("x_d", "v_d", "a_d", "j_d", "s_d", "b1d", "b1d_dot", "b1d_ddot")
+
+
+def initial_state(ref0: Reference) -> QuadState:
+    """At rest at the reference's start point x_d(0), level (b3 = e3), heading along b1d(0).
+
+    b1 is b1d(0) projected on the horizontal plane and normalised, b3 = e3, b2 = b3 x b1.
+    """
+    b1 = ref0.b1d.copy()
+    b1[:, 2] = 0.0
+    nb = np.linalg.norm(b1, axis=1)
+    if np.any(nb < 1e-9):
+        raise ValueError("the reference's initial heading b1d(0) is vertical; no level initial attitude matches it")
+    b1 /= nb[:, None]
+    n = b1.shape[0]
+    b3 = np.tile([0.0, 0.0, 1.0], (n, 1))
+    b2 = np.cross(b3, b1)
+    R = np.stack([b1, b2, b3], axis=2)
+    return QuadState(ref0.x_d.copy(), np.zeros((n, 3)), R, np.zeros((n, 3)))
+
+
+def _seconds(name: str, value) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number of seconds, got {value!r}") from None
+    if isinstance(value, bool) or not (math.isfinite(v) and v > 0):
+        raise ValueError(f"{name} must be a finite positive number of seconds, got {value!r}")
+    return v
+
+
+def _controller_name(controller) -> str:
+    return controller if isinstance(controller, str) else str(getattr(controller, "name", type(controller).__name__))
+
+
+def fly(
+    controller,
+    trajectory,
+    params: QuadParams = QuadParams(),
+    duration: float | None = None,
+    dt: float = 0.005,
+    x0=None,
+    saturate: bool = True,
+    n: int = 1,
+    seed: int | None = None,
+    psi0=0.0,
+) -> FlightLog:
+    """Fly ``n`` vehicles on ``trajectory`` with ``controller`` and return the :class:`FlightLog`.
+
+    Args:
+        controller: a registered controller name (:func:`equirotor.control.controller_names`), built
+            for ``params``, or a controller object (reset with ``reset(n, rng)`` if it has one).
+        trajectory: a registered trajectory name or a :class:`equirotor.tasks.Trajectory`.
+        params: vehicle parameters of the simulator (scalar or per-vehicle for n vehicles).
+        duration: flight length [s] (> 0); None: the trajectory's natural duration.
+        dt: integration and control step [s] (> 0; SPEC: 0.005, 200 Hz).
+        x0: per-vehicle origin of the trajectory [m], (3,) or (n, 3); default the inertial origin.
+        saturate: fly what the motors can produce (SPEC 2 default); False applies the commanded wrench.
+        n: number of vehicles (>= 1).
+        seed: seeds the numpy Generator handed to ``controller.reset(n, rng)`` (stochastic policies);
+            the simulator itself is deterministic.
+        psi0: initial heading about e3 [rad], scalar or (n,).
+
+    The vehicles start at rest, level, at the trajectory's start point x_d(0) with the heading b1d(0)
+    (:func:`initial_state`). The log holds int(round(duration / dt)) samples at t = k dt.
+    """
+    if isinstance(n, bool) or int(n) != n or n < 1:
+        raise ValueError(f"number of vehicles n must be a positive integer, got {n!r}")
+    n = int(n)
+    dt = _seconds("dt", dt)
+    if not isinstance(params, QuadParams):
+        raise ValueError(f"params must be a QuadParams, got {type(params).__name__}")
+    params.broadcast(n)  # per-vehicle params must match n
+    traj = get_trajectory(trajectory)
+    ctrl = get_controller(controller, params)
+    if duration is None:
+        duration = traj.duration
+        if duration is None:
+            raise ValueError(f"trajectory {traj.name!r} has no natural duration; pass duration")
+    duration = _seconds("duration", duration)
+    steps = int(round(duration / dt))
+    if steps < 1:
+        raise ValueError(f"duration {duration} s is shorter than one step of dt = {dt} s")
+    origin = np.zeros((n, 3)) if x0 is None else np.asarray(x0, dtype=np.float64)
+    if origin.shape == (3,):
+        origin = np.tile(origin, (n, 1))
+    if origin.shape != (n, 3) or not np.isfinite(origin).all():
+        raise ValueError(f"x0 must be finite with shape (3,) or ({n}, 3), got shape {origin.shape}")
+    psi = np.asarray(psi0, dtype=np.float64)
+    if psi.shape not in ((), (n,)) or not np.isfinite(psi).all():
+        raise ValueError(f"psi0 must be a finite scalar or have shape ({n},), got shape {psi.shape}")
+    psi = np.broadcast_to(psi, (n,))
+
+    t = np.arange(steps) * dt
+    ref_flat = traj(np.repeat(t, n), np.tile(origin, (steps, 1)), np.tile(psi, steps))
+    refs = {k: getattr(ref_flat, k).reshape(steps, n, 3) for k in _REF_FIELDS}
+    state = initial_state(Reference(**{k: refs[k][0] for k in _REF_FIELDS}))
+
+    if hasattr(ctrl, "reset"):
+        ctrl.reset(n, rng=np.random.default_rng(seed))
+
+    xs, vs = np.empty((steps, n, 3)), np.empty((steps, n, 3))
+    Rs, Ws = np.empty((steps, n, 3, 3)), np.empty((steps, n, 3))
+    f_cmd, M_cmd = np.empty((steps, n)), np.empty((steps, n, 3))
+    f_app, M_app, T_app = np.empty((steps, n)), np.empty((steps, n, 3)), np.empty((steps, n, 4))
+    for k in range(steps):
+        xs[k], vs[k], Rs[k], Ws[k] = state.x, state.v, state.R, state.Omega
+        f, M = ctrl(state, Reference(**{key: refs[key][k] for key in _REF_FIELDS}), dt)
+        f = np.asarray(f, dtype=np.float64)
+        M = np.asarray(M, dtype=np.float64)
+        if f.shape != (n,) or M.shape != (n, 3):
+            raise ValueError(f"controller returned f {f.shape}, M {M.shape}; expected ({n},) and ({n}, 3)")
+        if not (np.isfinite(f).all() and np.isfinite(M).all()):
+            raise FloatingPointError(f"controller returned a non-finite wrench at t = {t[k]:.3f} s (diverged)")
+        f_cmd[k], M_cmd[k] = f, M
+        if saturate:
+            f, M, T = saturate_wrench(f, M, params)
+        else:
+            T = motor_thrusts(f, M, params)
+        f_app[k], M_app[k], T_app[k] = f, M, T
+        state = step(state, f, M, params, dt, out=state)
+
+    flat = lambda a: a.reshape((steps * n,) + a.shape[2:])  # noqa: E731
+    err = tracking_errors(flat(xs), flat(vs), flat(Rs), flat(Ws), ref_flat)
+    meta = {
+        "controller": _controller_name(controller),
+        "trajectory": traj.name,
+        "duration": float(duration),
+        "dt": float(dt),
+        "saturate": bool(saturate),
+        "n": n,
+        "seed": None if seed is None else int(seed),
+        "params": {k: np.asarray(getattr(params, k)).tolist()
+                   for k in ("m", "d", "J", "c_tf", "c_tw", "g", "T_min", "drag_lin", "drag_quad")},
+    }
+    return FlightLog(
+        t=t, x=xs, v=vs, R=Rs, Omega=Ws, x_d=refs["x_d"], v_d=refs["v_d"], b1d=refs["b1d"],
+        ex=err.ex.reshape(steps, n, 3), ev=err.ev.reshape(steps, n, 3), eW=err.eW.reshape(steps, n, 3),
+        eb1=err.eb1.reshape(steps, n), f_cmd=f_cmd, M_cmd=M_cmd, f=f_app, M=M_app, T=T_app, meta=meta,
+    )

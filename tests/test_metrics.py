@@ -1,0 +1,157 @@
+import json
+import math
+import re
+
+import numpy as np
+import pytest
+
+from equirotor.evaluation import (
+    METRIC_KEYS, PAPER_SIM_ROWS, FlightLog, flight_metrics, fly, format_metrics_table,
+)
+from equirotor.evaluation.flightlog import _TRAILING
+
+
+def synthetic_log(n_t=400, n=2, dt=0.01):
+    """A log with known errors: |e_x| = 5 cm, e_v = +-10 cm/s, e_W a sine of amplitude 0.2 rad/s,
+    e_b1 = 0.01 rad (vehicle 0) / 0.02 rad (vehicle 1), f = 20 or 22 N, M3 with its extreme -0.07 N m."""
+    t = np.arange(n_t) * dt
+    z = lambda *tail: np.zeros((n_t, n) + tail)  # noqa: E731
+    fields = {k: z(*tail) for k, tail in _TRAILING.items()}
+    fields["R"][:] = np.eye(3)
+    fields["b1d"][..., 0] = 1.0
+    fields["ex"][..., 0], fields["ex"][..., 1] = 0.03, 0.04
+    fields["ev"][..., 2] = np.where(np.arange(n_t) % 2 == 0, 0.1, -0.1)[:, None]
+    period = n_t * dt / 4  # four whole periods
+    fields["eW"][..., 1] = 0.2 * np.sin(2 * np.pi * t / period)[:, None]
+    fields["eb1"][:, 0], fields["eb1"][:, 1] = 0.01, -0.02
+    fields["f"][:, 0], fields["f"][:, 1] = 20.0, 22.0
+    fields["M"][..., 2] = 0.01
+    fields["M"][n_t // 3, 1, 2] = -0.07
+    fields["T"][:] = 5.0
+    return FlightLog(t=t, meta={"controller": "synthetic", "dt": dt}, **fields)
+
+
+def test_metrics_of_a_synthetic_log():
+    m = flight_metrics(synthetic_log())
+    assert tuple(m) == METRIC_KEYS
+    assert all(isinstance(v, float) for v in m.values())
+    assert m["ex_rmse_cm"] == pytest.approx(5.0)
+    assert m["ev_rmse_cms"] == pytest.approx(10.0)
+    assert m["eW_rmse_degs"] == pytest.approx(math.degrees(0.2 / math.sqrt(2)), rel=1e-9)
+    assert m["eb1_rmse_deg"] == pytest.approx(math.degrees(math.sqrt((0.01**2 + 0.02**2) / 2)))
+    assert m["f_mean_N"] == pytest.approx(21.0)
+    assert m["M3_absmax_Nm"] == pytest.approx(0.07)
+
+
+def test_metrics_per_vehicle_and_from_a_start_time():
+    log = synthetic_log()
+    m = flight_metrics(log, per_vehicle=True)
+    np.testing.assert_allclose(m["eb1_rmse_deg"], np.degrees([0.01, 0.02]))
+    np.testing.assert_allclose(m["f_mean_N"], [20.0, 22.0])
+    np.testing.assert_allclose(m["M3_absmax_Nm"], [0.01, 0.07])
+    late = flight_metrics(log, t_start=log.t[log.n_samples // 2])
+    assert late["M3_absmax_Nm"] == pytest.approx(0.01)  # the -0.07 spike is in the first half
+    with pytest.raises(ValueError, match="t_start"):
+        flight_metrics(log, t_start=1e3)
+    with pytest.raises(ValueError, match="FlightLog"):
+        flight_metrics({"ex": 1})
+
+
+def test_table_formatter():
+    rows = {"geometric": flight_metrics(synthetic_log()), **PAPER_SIM_ROWS}
+    plain = format_metrics_table(rows)
+    lines = plain.splitlines()
+    assert len(lines) == 2 + len(rows)
+    assert "e_x (cm)" in lines[0] and "max|M3| (N m)" in lines[0]
+    assert lines[2].split() == ["geometric", "5.00", "10.00", "8.10", "0.91", "21.00", "0.070"]
+    assert lines[-1].split()[-6:] == ["7.54", "10.16", "7.02", "0.29", "21.41", "0.012"]
+    assert len({len(line) for line in lines}) == 1  # aligned columns
+    md = format_metrics_table(list(rows.items()), style="markdown", label="policy").splitlines()
+    assert md[0].startswith("| policy") and md[1].startswith("|:-")
+    assert all(len(re.findall(r"(?<!\\)\|", line)) == 8 for line in md)  # 7 cells; M3's pipes escaped
+    assert "max\\|M3\\|" in md[0]
+    with pytest.raises(ValueError, match="style"):
+        format_metrics_table(rows, style="latex")
+    with pytest.raises(ValueError, match="lacks"):
+        format_metrics_table({"x": {"ex_rmse_cm": 1.0}})
+    with pytest.raises(ValueError, match="at least one"):
+        format_metrics_table({})
+
+
+def test_flightlog_validates_shapes():
+    log = synthetic_log(n_t=10)
+    fields = {k: getattr(log, k) for k in _TRAILING}
+    fields["eb1"] = fields["eb1"][:, :1]
+    with pytest.raises(ValueError, match="FlightLog.eb1 must have shape"):
+        FlightLog(t=log.t, **fields)
+    with pytest.raises(ValueError, match="JSON"):
+        FlightLog(t=log.t, meta={"bad": object()}, **{k: getattr(log, k) for k in _TRAILING})
+
+
+def test_save_load_round_trip_is_exact_and_atomic(tmp_path):
+    log = synthetic_log()
+    path = log.save(tmp_path / "sub" / "flight.npz")
+    assert path.is_file()
+    assert [p.name for p in path.parent.iterdir()] == ["flight.npz"]  # no temporary left behind
+    back = FlightLog.load(path)
+    for k in ("t",) + tuple(_TRAILING):
+        np.testing.assert_array_equal(getattr(back, k), getattr(log, k))
+    assert back.meta == log.meta
+    assert flight_metrics(back) == flight_metrics(log)
+
+
+def test_failed_save_keeps_the_old_file(tmp_path, monkeypatch):
+    path = synthetic_log(n_t=5).save(tmp_path / "flight.npz")
+    before = path.read_bytes()
+
+    def boom(*a, **k):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(np, "savez_compressed", boom)
+    with pytest.raises(OSError, match="disk full"):
+        synthetic_log(n_t=7).save(path)
+    assert path.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["flight.npz"]
+
+
+def test_load_rejects_other_files(tmp_path):
+    np.savez(tmp_path / "other.npz", a=np.zeros(3))
+    with pytest.raises(ValueError, match="not a flight log"):
+        FlightLog.load(tmp_path / "other.npz")
+    with pytest.raises(ValueError, match="does not exist"):
+        FlightLog.load(tmp_path / "missing.npz")
+
+
+def test_csv_export(tmp_path):
+    log = synthetic_log(n_t=20, n=2)
+    path = log.to_csv(tmp_path / "flight.csv")
+    header = path.read_text().splitlines()[0].split(",")
+    assert header == log.csv_columns()
+    assert header[:2] == ["t", "vehicle"] and "R_b3z" in header and header[-4:] == ["T1", "T2", "T3", "T4"]
+    data = np.loadtxt(path, delimiter=",", skiprows=1)
+    assert data.shape == (20 * 2, len(header))
+    np.testing.assert_array_equal(data[:, 1], np.tile([0, 1], 20))
+    np.testing.assert_array_equal(data[:, header.index("ex_y")], 0.04)
+    np.testing.assert_array_equal(data[:, header.index("R_b1x")], 1.0)
+    np.testing.assert_array_equal(data[:, header.index("R_b1y")], 0.0)
+
+
+def test_take_selects_vehicles():
+    log = synthetic_log(n=2)
+    one = log.take(1)
+    assert one.n_vehicles == 1
+    np.testing.assert_array_equal(one.eb1[:, 0], log.eb1[:, 1])
+
+
+def test_fly_log_contents():
+    """The log of a real flight: consistent errors, applied wrench = mixer of the motor thrusts."""
+    log = fly("geometric", "hover", duration=1.0, n=2, x0=np.array([0.0, 0.0, -1.0]))
+    assert log.n_samples == 200 and log.n_vehicles == 2
+    np.testing.assert_allclose(log.t[1] - log.t[0], 0.005)
+    np.testing.assert_allclose(log.ex, log.x - log.x_d)
+    np.testing.assert_allclose(log.f, log.T.sum(axis=-1))
+    np.testing.assert_allclose(log.x[0], [[0, 0, -1.0]] * 2)
+    assert log.meta["controller"] == "geometric" and log.meta["trajectory"] == "hover"
+    assert json.loads(json.dumps(log.meta)) == log.meta
+    m = flight_metrics(log)
+    assert m["f_mean_N"] == pytest.approx(2.15 * 9.81, rel=1e-3)

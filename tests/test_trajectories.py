@@ -1,0 +1,187 @@
+import math
+
+import numpy as np
+import pytest
+
+from equirotor.tasks import Reference, get_trajectory, trajectory_names
+from equirotor.tasks.trajectories import DEFAULT_YAW_RATE, smoothstep_jet
+
+FLIGHT_TESTS = ("hover", "takeoff", "landing", "circle", "figure8")
+ALL = ("stabilise",) + FLIGHT_TESTS
+# (value field, its analytic derivative field)
+CHAIN = (("x_d", "v_d"), ("v_d", "a_d"), ("a_d", "j_d"), ("j_d", "s_d"), ("b1d", "b1d_dot"), ("b1d_dot", "b1d_ddot"))
+
+
+def _fd_check(traj, t, origin, psi0, h=1e-4):
+    ref = traj(t, origin, psi0)
+    plus, minus = traj(t + h, origin, psi0), traj(t - h, origin, psi0)
+    for val, der in CHAIN:
+        fd = (getattr(plus, val) - getattr(minus, val)) / (2 * h)
+        an = getattr(ref, der)
+        scale = 1.0 + np.abs(an).max()
+        np.testing.assert_allclose(an, fd, rtol=0, atol=2e-6 * scale, err_msg=f"{traj.name}: {der} vs d/dt {val}")
+
+
+def test_all_registered():
+    assert set(ALL) <= set(trajectory_names())
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_analytic_derivatives_match_finite_differences(name, rng):
+    traj = get_trajectory(name)
+    n = 64
+    # random times over the whole flight, before its start and after its end
+    t = rng.uniform(-1.0, traj.duration + 1.0, n)
+    origin = rng.normal(size=(n, 3))
+    psi0 = rng.uniform(-np.pi, np.pi, n)
+    _fd_check(traj, t, origin, psi0)
+
+
+@pytest.mark.parametrize("name", ["takeoff", "landing", "circle", "figure8"])
+def test_derivatives_continuous_across_the_ramp_ends(name):
+    traj = get_trajectory(name)
+    t_end = traj.rise_time if name in ("takeoff", "landing") else traj.ramp_time
+    for tb in (0.0, t_end):
+        before, after = traj(np.array([tb - 1e-9])), traj(np.array([tb + 1e-9]))
+        for f in ("x_d", "v_d", "a_d", "j_d", "s_d"):
+            np.testing.assert_allclose(getattr(before, f), getattr(after, f), atol=1e-6, err_msg=f"{name} {f} at {tb}")
+        # and the finite-difference check holds on either side of the junction
+        _fd_check(traj, np.array([tb - 3e-3, tb + 3e-3]), np.zeros((2, 3)), np.zeros(2))
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_shapes_origin_and_heading_for_n_vehicles(name, rng):
+    traj = get_trajectory(name)
+    n = 5
+    t = rng.uniform(0.0, traj.duration, n)
+    origin = rng.normal(size=(n, 3))
+    psi0 = rng.uniform(-np.pi, np.pi, n)
+    ref = traj(t, origin, psi0)
+    assert isinstance(ref, Reference)
+    for f in ref.__dataclass_fields__:
+        assert getattr(ref, f).shape == (n, 3), f
+        assert np.isfinite(getattr(ref, f)).all()
+    np.testing.assert_allclose(np.linalg.norm(ref.b1d, axis=1), 1.0)
+    np.testing.assert_allclose(ref.b1d[:, 2], 0.0)
+    # positions are relative to each vehicle's origin: shifting the origin shifts x_d only
+    shifted = traj(t, origin + 1.0, psi0)
+    np.testing.assert_allclose(shifted.x_d, ref.x_d + 1.0)
+    np.testing.assert_allclose(shifted.v_d, ref.v_d)
+    # the heading is psi0 + rate t
+    rate = getattr(traj, "yaw_rate", 0.0)
+    psi = psi0 + rate * t
+    np.testing.assert_allclose(ref.b1d[:, :2], np.stack([np.cos(psi), np.sin(psi)], axis=1), atol=1e-12)
+
+
+@pytest.mark.parametrize("name", FLIGHT_TESTS)
+def test_starts_at_rest_at_the_origin(name):
+    traj = get_trajectory(name)
+    origin = np.array([[0.3, -0.2, -1.0]])
+    ref = traj(np.zeros(1), origin, np.array([0.7]))
+    np.testing.assert_allclose(ref.x_d, origin, atol=1e-15)
+    for f in ("v_d", "a_d", "j_d", "s_d"):
+        np.testing.assert_allclose(getattr(ref, f), 0.0, atol=1e-15, err_msg=f)
+    np.testing.assert_allclose(ref.b1d, [[math.cos(0.7), math.sin(0.7), 0.0]])
+
+
+def test_figure8_is_the_spec_lissajous_after_the_ramp():
+    traj = get_trajectory("figure8")
+    assert traj.duration == pytest.approx(30.0)  # 3 s ramp + 3 laps of 9 s
+    assert traj.yaw_rate == pytest.approx(math.radians(20.0)) == DEFAULT_YAW_RATE
+    w = 2 * math.pi / 9.0
+    t = np.linspace(3.0, 30.0, 301)
+    ref = traj(t)
+    expect = np.stack([np.sin(2 * w * t), 1.5 * (np.cos(w * t) - 1.0), np.full_like(t, -0.6)], axis=1)
+    np.testing.assert_allclose(ref.x_d, expect, atol=1e-12)
+    np.testing.assert_allclose(ref.v_d[:, 0], 2 * w * np.cos(2 * w * t), atol=1e-12)
+    np.testing.assert_allclose(ref.s_d[:, 1], 1.5 * w**4 * np.cos(w * t), atol=1e-12)
+    # back over the start point, 0.6 m up, at the end of every lap
+    laps = traj(np.array([9.0, 18.0, 27.0]))
+    np.testing.assert_allclose(laps.x_d, [[0, 0, -0.6]] * 3, atol=1e-12)
+    # during the ramp the path stays inside the full figure-eight's bounding box
+    early = traj(np.linspace(0.0, 3.0, 61)).x_d
+    assert np.all(np.abs(early[:, 0]) <= 1.0) and np.all((early[:, 1] <= 1e-12) & (early[:, 1] >= -3.0))
+    assert np.all(np.diff(-early[:, 2]) >= -1e-12)  # climbing monotonically
+
+
+def test_takeoff_and_landing_profiles():
+    up = get_trajectory("takeoff", height=1.5, rise_time=2.0, hold_time=1.0)
+    down = get_trajectory("landing", height=1.5, rise_time=2.0, hold_time=1.0)
+    assert up.duration == down.duration == pytest.approx(3.0)
+    t = np.linspace(0.0, 3.0, 301)
+    z_up, z_down = up(t).x_d[:, 2], down(t).x_d[:, 2]
+    np.testing.assert_allclose(z_up, -z_down)  # mirror images
+    assert np.all(np.diff(z_up) <= 1e-15)  # monotone climb (up is -z)
+    np.testing.assert_allclose(z_up[t >= 2.0], -1.5, atol=1e-12)  # held at the top
+    np.testing.assert_allclose(up(t).x_d[:, :2], 0.0)
+    # the default is a 1 m climb
+    assert get_trajectory("takeoff")(np.array([100.0])).x_d[0, 2] == pytest.approx(-1.0)
+
+
+def test_hover_turns_at_20_degrees_per_second():
+    traj = get_trajectory("hover")
+    ref = traj(np.array([0.0, 4.5]), np.zeros((2, 3)), np.zeros(2))
+    np.testing.assert_allclose(ref.x_d, 0.0)
+    assert math.degrees(math.atan2(ref.b1d[1, 1], ref.b1d[1, 0])) == pytest.approx(90.0)
+    np.testing.assert_allclose(np.linalg.norm(ref.b1d_dot, axis=1), math.radians(20.0))
+
+
+def test_circle_radius_and_altitude():
+    traj = get_trajectory("circle", radius=0.8, period=4.0, altitude=0.5, ramp_time=2.0, laps=2, yaw_rate=0.3)
+    assert traj.duration == pytest.approx(10.0)
+    t = np.linspace(2.0, 10.0, 101)
+    ref = traj(t)
+    np.testing.assert_allclose(np.linalg.norm(ref.x_d[:, :2], axis=1), 0.8, atol=1e-12)
+    np.testing.assert_allclose(ref.x_d[:, 2], -0.5, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(ref.v_d, axis=1), 0.8 * 2 * np.pi / 4.0, atol=1e-12)
+
+
+def test_smoothstep_jet_boundaries():
+    t = np.array([-1.0, 0.0, 0.5, 1.0, 2.0])
+    s = smoothstep_jet(t, 1.0)
+    np.testing.assert_allclose(s[0], [0.0, 0.0, 0.5, 1.0, 1.0], atol=1e-15)
+    np.testing.assert_allclose(s[1:, [0, 1, 3, 4]], 0.0, atol=1e-12)
+    # s is a polynomial in t / T: derivatives scale by 1/T^k
+    s2 = smoothstep_jet(2 * t, 2.0)
+    for k in range(5):
+        np.testing.assert_allclose(s2[k], s[k] / 2.0**k, atol=1e-12)
+
+
+def test_unknown_name_is_a_clear_error():
+    with pytest.raises(ValueError, match="unknown trajectory 'spiral'.*figure8"):
+        get_trajectory("spiral")
+
+
+def test_unknown_parameter_is_a_clear_error():
+    with pytest.raises(ValueError, match="no parameter.*radius.*allowed"):
+        get_trajectory("figure8", radius=2.0)
+    with pytest.raises(ValueError, match="stabilise"):
+        get_trajectory("stabilise", yaw_rate=1.0)
+
+
+@pytest.mark.parametrize(
+    "name, kwargs, field",
+    [
+        ("circle", {"radius": -1.0}, "radius"),
+        ("circle", {"period": 0.0}, "period"),
+        ("circle", {"ramp_time": float("nan")}, "ramp_time"),
+        ("figure8", {"altitude": -0.1}, "altitude"),
+        ("figure8", {"laps": 0}, "laps"),
+        ("figure8", {"ax": "big"}, "ax"),
+        ("hover", {"yaw_rate": float("inf")}, "yaw_rate"),
+        ("takeoff", {"height": 0.0}, "height"),
+        ("landing", {"hold_time": -1.0}, "hold_time"),
+        ("hover", {"duration": -5.0}, "duration"),
+    ],
+)
+def test_bad_parameter_values_are_clear_errors(name, kwargs, field):
+    with pytest.raises(ValueError, match=field):
+        get_trajectory(name, **kwargs)
+
+
+def test_bad_call_arguments():
+    traj = get_trajectory("figure8")
+    with pytest.raises(ValueError, match="origin"):
+        traj(np.zeros(3), np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="finite"):
+        traj(np.array([np.nan]))
