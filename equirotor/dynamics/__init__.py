@@ -5,8 +5,10 @@ from .state import QuadState
 from .mixer import motor_thrusts, saturate, wrench_from_thrusts
 from .integrate import Disturbance, dynamics_rhs, step
 from .randomize import RandomizationRanges, randomize_params
+from .realism import Realism, RealismConfig
 
 __all__ = [
     "ParamError", "QuadParams", "QuadState", "motor_thrusts", "saturate", "wrench_from_thrusts",
     "Disturbance", "dynamics_rhs", "step", "RandomizationRanges", "randomize_params",
+    "Realism", "RealismConfig",
 ]

@@ -39,6 +39,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from .integrate import Disturbance
@@ -160,18 +161,58 @@ class RealismConfig:
         return dataclasses.replace(self, **changes)
 
 
-def _so3_exp(xi: np.ndarray) -> np.ndarray:
-    """exp(hat(xi)) for rotation vectors xi (k, 3) -> (k, 3, 3), Rodrigues' formula."""
-    th2 = (xi * xi).sum(axis=1)
-    th = np.sqrt(th2)
-    small = th < 1e-6
-    safe = np.where(small, 1.0, th)
-    a = np.where(small, 1.0 - th2 / 6.0, np.sin(safe) / safe)
-    b = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))
-    K = np.zeros((xi.shape[0], 3, 3))
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -xi[:, 2], xi[:, 1], -xi[:, 0]
-    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = xi[:, 2], -xi[:, 1], xi[:, 0]
-    return np.eye(3) + a[:, None, None] * K + b[:, None, None] * (K @ K)
+@numba.njit(cache=True)
+def _measure_kernel(rows, x, v, R, W, z, sx, sv, sR, sW, ox, ov, oR, oW):
+    """Noisy copy of vehicles rows[r] of (x, v, R, W) into row rows[r] of the outputs, from standard
+    normal draws z (len(rows), 12) = (x, v, rotation vector, Omega). The attitude error is
+    exp(hat(xi)) (Rodrigues' formula), xi = sR z[6:9], applied on the right (body frame)."""
+    for r in range(rows.shape[0]):
+        i = rows[r]
+        for a in range(3):
+            ox[i, a] = x[r, a] + sx * z[r, a]
+            ov[i, a] = v[r, a] + sv * z[r, 3 + a]
+            oW[i, a] = W[r, a] + sW * z[r, 9 + a]
+        k0, k1, k2 = sR * z[r, 6], sR * z[r, 7], sR * z[r, 8]
+        th2 = k0 * k0 + k1 * k1 + k2 * k2
+        if th2 < 1e-12:
+            ca, cb = 1.0 - th2 / 6.0, 0.5 - th2 / 24.0
+        else:
+            th = np.sqrt(th2)
+            ca, cb = np.sin(th) / th, (1.0 - np.cos(th)) / th2
+        # E = I + ca K + cb K^2, K = hat(k); K^2 = k k^T - th2 I
+        E = np.empty((3, 3))
+        kk = (k0, k1, k2)
+        for a in range(3):
+            for b in range(3):
+                E[a, b] = cb * kk[a] * kk[b] + (1.0 - cb * th2 if a == b else 0.0)
+        E[0, 1] -= ca * k2
+        E[0, 2] += ca * k1
+        E[1, 2] -= ca * k0
+        E[1, 0] += ca * k2
+        E[2, 0] -= ca * k1
+        E[2, 1] += ca * k0
+        for a in range(3):
+            for b in range(3):
+                oR[i, a, b] = R[r, a, 0] * E[0, b] + R[r, a, 1] * E[1, b] + R[r, a, 2] * E[2, b]
+
+
+@numba.njit(cache=True)
+def _impulse_kernel(timer, Fdir, Tdir, u, z, p, duration, dt, F, Tq, force, torque):
+    """Advance the impulse timers one step: idle vehicles start an impulse when u < p (directions from
+    the normal draws z (n, 6)); active ones apply F, Tq scaled by the part of the step still covered."""
+    for i in range(timer.shape[0]):
+        if timer[i] <= 0.0 and u[i] < p:
+            nf = np.sqrt(z[i, 0] ** 2 + z[i, 1] ** 2 + z[i, 2] ** 2)
+            nt = np.sqrt(z[i, 3] ** 2 + z[i, 4] ** 2 + z[i, 5] ** 2)
+            for a in range(3):
+                Fdir[i, a] = z[i, a] / nf
+                Tdir[i, a] = z[i, 3 + a] / nt
+            timer[i] = duration
+        frac = min(max(timer[i], 0.0), dt) / dt
+        for a in range(3):
+            force[i, a] = F * frac * Fdir[i, a]
+            torque[i, a] = Tq * frac * Tdir[i, a]
+        timer[i] = max(timer[i] - dt, 0.0)
 
 
 class Realism:
@@ -231,6 +272,9 @@ class Realism:
         self._imp_Fdir = np.zeros((n, 3))
         self._imp_Tdir = np.zeros((n, 3))
         self._imp_p = float(-np.expm1(-c.impulse_rate * dt))
+        self._all_rows = np.arange(n, dtype=np.int64)
+        self._noisy = c.noise_x > 0 or c.noise_v > 0 or c.noise_R > 0 or c.noise_Omega > 0
+        self._zeros12 = np.zeros((n, 12))
 
     # -- episode start -------------------------------------------------------------------------------
     def reset(self, idx, state: QuadState, hover_thrust) -> None:
@@ -242,16 +286,22 @@ class Realism:
             raise ValueError(f"reset state has {state.n} vehicles but idx selects {k}")
         hover = np.broadcast_to(np.asarray(hover_thrust, dtype=float), (k,))
         c = self.config
-        self._af[:, idx] = hover
-        self._aM[:, idx] = 0.0
-        self.motor_T[idx] = hover[:, None] / 4.0
+        if c.action_delay > 0:
+            self._af[:, idx] = hover
+            self._aM[:, idx] = 0.0
+        if c.motor_tau > 0:
+            self.motor_T[idx] = hover[:, None] / 4.0
         if c.acts_on_observations:
-            for slot in self._slots:
-                self._noisy_into(state, slot, idx)
-        self.gust[idx] = c.gust_std * self.rng.standard_normal((k, 3)) if c.gust_std > 0 else 0.0
-        self.impulse_timer[idx] = 0.0
-        self._imp_Fdir[idx] = 0.0
-        self._imp_Tdir[idx] = 0.0
+            # oldest slot first, so which draw lands at which age does not depend on the ring position
+            L = c.obs_delay + 1
+            for j in range(L):
+                self._noisy_into(state, self._slots[(self._ohead + 1 + j) % L], idx)
+        if c.gust_std > 0:
+            self.gust[idx] = c.gust_std * self.rng.standard_normal((k, 3))
+        if c.impulse_rate > 0:
+            self.impulse_timer[idx] = 0.0
+            self._imp_Fdir[idx] = 0.0
+            self._imp_Tdir[idx] = 0.0
 
     # -- per step ------------------------------------------------------------------------------------
     def delay_action(self, f, M):
@@ -291,17 +341,12 @@ class Realism:
             wind = np.broadcast_to(self._wind_const, (n, 3)).copy()
         force = torque = None
         if c.impulse_rate > 0:
-            start = (self.impulse_timer <= 0.0) & (self.rng.random(n) < self._imp_p)
-            k = int(start.sum())
-            if k:
-                d = self.rng.standard_normal((k, 6))
-                self._imp_Fdir[start] = d[:, :3] / np.linalg.norm(d[:, :3], axis=1, keepdims=True)
-                self._imp_Tdir[start] = d[:, 3:] / np.linalg.norm(d[:, 3:], axis=1, keepdims=True)
-                self.impulse_timer[start] = c.impulse_duration
-            frac = np.clip(self.impulse_timer, 0.0, dt) / dt
-            force = (c.impulse_force * frac)[:, None] * self._imp_Fdir
-            torque = (c.impulse_torque * frac)[:, None] * self._imp_Tdir
-            self.impulse_timer = np.maximum(self.impulse_timer - dt, 0.0)
+            # fixed draws per step (n uniforms, n x 6 normals) whatever starts, for a simple stream
+            u = self.rng.random(n)
+            z = self.rng.standard_normal((n, 6))
+            force, torque = np.empty((n, 3)), np.empty((n, 3))
+            _impulse_kernel(self.impulse_timer, self._imp_Fdir, self._imp_Tdir, u, z, self._imp_p,
+                            c.impulse_duration, dt, c.impulse_force, c.impulse_torque, force, torque)
         return Disturbance(wind=wind, force=force, torque=torque)
 
     def measure(self, state: QuadState) -> QuadState:
@@ -325,19 +370,14 @@ class Realism:
 
     def _noisy_into(self, state: QuadState, out: QuadState, idx) -> None:
         """Write a noisy copy of ``state`` into rows ``idx`` of ``out`` (all rows when idx is None)."""
-        c, rng = self.config, self.rng
+        c = self.config
         k = state.n
-        sel = slice(None) if idx is None else idx
-        x, v, R, W = state.x, state.v, state.R, state.Omega
-        if c.noise_x > 0:
-            x = x + c.noise_x * rng.standard_normal((k, 3))
-        if c.noise_v > 0:
-            v = v + c.noise_v * rng.standard_normal((k, 3))
-        if c.noise_R > 0:
-            R = R @ _so3_exp((c.noise_R / np.sqrt(3.0)) * rng.standard_normal((k, 3)))
-        if c.noise_Omega > 0:
-            W = W + c.noise_Omega * rng.standard_normal((k, 3))
-        out.x[sel] = x
-        out.v[sel] = v
-        out.R[sel] = R
-        out.Omega[sel] = W
+        rows = self._all_rows if idx is None else np.asarray(idx, dtype=np.int64)
+        z = self.rng.standard_normal((k, 12)) if self._noisy else self._no_noise(k)
+        _measure_kernel(rows, state.x, state.v, state.R, state.Omega, z, c.noise_x, c.noise_v,
+                        c.noise_R / np.sqrt(3.0), c.noise_Omega, out.x, out.v, out.R, out.Omega)
+
+    def _no_noise(self, k: int) -> np.ndarray:
+        if self._zeros12.shape[0] < k:
+            self._zeros12 = np.zeros((k, 12))
+        return self._zeros12[:k]

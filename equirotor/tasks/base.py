@@ -53,6 +53,8 @@ class Trajectory:
 
     name: str = "trajectory"
     duration: float | None = None
+    #: True when the reference does not depend on t (lets environments skip re-evaluating it).
+    time_invariant: bool = False
 
     def reference(self, t, origin, psi0) -> Reference:  # pragma: no cover - interface
         raise NotImplementedError

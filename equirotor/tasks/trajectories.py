@@ -115,6 +115,7 @@ class Stabilise(Trajectory):
 
     name = "stabilise"
     duration = 5.0
+    time_invariant = True
 
     def reference(self, t, origin, psi0):
         n = t.shape[0]

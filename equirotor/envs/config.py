@@ -1,0 +1,121 @@
+"""Configuration of the environments: one typed dataclass with every constant in one place.
+
+Defaults are the paper-replication preset (SPEC sections 3-6): 200 Hz, leaky integral rates of the
+reference code, motor saturation on, domain randomisation on in training, realism models off.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..dynamics.params import QuadParams
+from ..dynamics.randomize import RandomizationRanges
+from ..dynamics.realism import RealismConfig
+from .actions import ActionScale
+from .initial import EVAL_INIT, TRAIN_INIT, InitDistribution
+from .rewards import RewardWeights
+from .scales import ObsScale
+
+__all__ = ["EnvConfig"]
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Every setting of :class:`~equirotor.envs.QuadVecEnv` (SI units).
+
+    Attributes:
+        dt: environment and integration step [s] (0.005, 200 Hz; zero-order hold on the action).
+        alpha: leak rate of the position integral e_Ix [1/s] (0.01, reference code; the paper text says 0.1).
+        beta: leak rate of the heading integral e_Ib1 [1/s] (0.05).
+        max_steps_train: time limit in training [steps] (4000 = 20 s), reported as truncation.
+        max_steps_eval: time limit in evaluation [steps] (1000 = 5 s).
+        saturate: clip motor thrusts to [T_min, T_max] (True); False reproduces the reference code,
+            which flies the commanded wrench unclipped.
+        domain_randomization: draw per-episode vehicle parameters in mode "train" (True); evaluation
+            always flies the nominal vehicle.
+        realism: realism models (:class:`~equirotor.dynamics.realism.RealismConfig`), all off.
+        params: nominal vehicle parameters (paper table), scalar fields only.
+        dr_ranges: relative half-widths of the domain randomisation (SPEC: +-10 %, c_tw +-5 %).
+        obs_scale: normalisation constants of observations, rewards and the crash test.
+        reward_weights: reward weights and the crash reward.
+        action_scale: action scaling; None derives it from ``params`` (ActionScale.from_params).
+        init_train, init_eval: initial-state distributions of the two modes.
+    """
+
+    dt: float = 0.005
+    alpha: float = 0.01
+    beta: float = 0.05
+    max_steps_train: int = 4000
+    max_steps_eval: int = 1000
+    saturate: bool = True
+    domain_randomization: bool = True
+    realism: RealismConfig = field(default_factory=RealismConfig)
+    params: QuadParams = field(default_factory=QuadParams)
+    dr_ranges: RandomizationRanges = field(default_factory=RandomizationRanges)
+    obs_scale: ObsScale = field(default_factory=ObsScale)
+    reward_weights: RewardWeights = field(default_factory=RewardWeights)
+    action_scale: ActionScale | None = None
+    init_train: InitDistribution = TRAIN_INIT
+    init_eval: InitDistribution = EVAL_INIT
+
+    def __post_init__(self) -> None:
+        for name in ("dt", "alpha", "beta"):
+            raw = getattr(self, name)
+            try:
+                val = float(raw)
+            except (TypeError, ValueError):
+                raise ValueError(f"EnvConfig.{name} must be a number, got {raw!r}") from None
+            if isinstance(raw, bool) or not np.isfinite(val) or (val <= 0 if name == "dt" else val < 0):
+                raise ValueError(f"EnvConfig.{name} must be a finite number {'> 0 [s]' if name == 'dt' else '>= 0 [1/s]'}, got {raw!r}")
+            object.__setattr__(self, name, val)
+        for name in ("max_steps_train", "max_steps_eval"):
+            raw = getattr(self, name)
+            if isinstance(raw, bool) or not isinstance(raw, (int, np.integer)) or raw < 1:
+                raise ValueError(f"EnvConfig.{name} must be an integer >= 1 [steps], got {raw!r}")
+            object.__setattr__(self, name, int(raw))
+        for name in ("saturate", "domain_randomization"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f"EnvConfig.{name} must be True or False, got {getattr(self, name)!r}")
+        types = {
+            "realism": RealismConfig, "params": QuadParams, "dr_ranges": RandomizationRanges,
+            "obs_scale": ObsScale, "reward_weights": RewardWeights, "init_train": InitDistribution,
+            "init_eval": InitDistribution,
+        }
+        for name, cls in types.items():
+            if not isinstance(getattr(self, name), cls):
+                raise ValueError(f"EnvConfig.{name} must be a {cls.__name__}, got {type(getattr(self, name)).__name__}")
+        if self.action_scale is not None and not isinstance(self.action_scale, ActionScale):
+            raise ValueError(f"EnvConfig.action_scale must be an ActionScale or None, got {type(self.action_scale).__name__}")
+        if self.params.batch_size is not None:
+            raise ValueError("EnvConfig.params must hold scalar (nominal) parameters; per-vehicle values come from domain randomisation")
+        if self.params.drag_lin != 0 or self.params.drag_quad != 0:
+            raise ValueError("EnvConfig.params.drag_lin / drag_quad must be 0: set drag through EnvConfig.realism")
+
+    @property
+    def actions(self) -> ActionScale:
+        """The action scaling in use (``action_scale`` or the one of the nominal ``params``)."""
+        return self.action_scale if self.action_scale is not None else ActionScale.from_params(self.params)
+
+    def max_steps(self, mode: str) -> int:
+        if mode == "train":
+            return self.max_steps_train
+        if mode == "eval":
+            return self.max_steps_eval
+        raise ValueError(f"unknown mode {mode!r}; choose 'train' or 'eval'")
+
+    def init(self, mode: str) -> InitDistribution:
+        if mode == "train":
+            return self.init_train
+        if mode == "eval":
+            return self.init_eval
+        raise ValueError(f"unknown mode {mode!r}; choose 'train' or 'eval'")
+
+    def replace(self, **changes) -> "EnvConfig":
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def reference_code(cls, **changes) -> "EnvConfig":
+        """The reference code's settings: no motor saturation (everything else as default)."""
+        return cls(saturate=False, **changes)
