@@ -17,6 +17,7 @@ from ..envs.layout import Layout
 
 __all__ = [
     "GROUPS", "lie_generators", "discrete_generators", "rho", "act", "random_elements", "rot_e3",
+    "has_so2", "has_z2", "check_group",
 ]
 
 GROUPS = ("trivial", "so2", "z2", "so2xz2")
@@ -27,6 +28,24 @@ _HAT_E3 = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
 def _check_group(group: str) -> None:
     if group not in GROUPS:
         raise ValueError(f"unknown group {group!r}; choose one of {GROUPS}")
+
+
+def check_group(group: str) -> str:
+    """Return ``group`` unchanged if it is one of :data:`GROUPS`, else raise ValueError listing them."""
+    _check_group(group)
+    return group
+
+
+def has_so2(group: str) -> bool:
+    """True if ``group`` contains the rotations about e3 (acts on "vec" fields)."""
+    _check_group(group)
+    return group in ("so2", "so2xz2")
+
+
+def has_z2(group: str) -> bool:
+    """True if ``group`` contains the sign flip (acts on "odd" fields)."""
+    _check_group(group)
+    return group in ("z2", "so2xz2")
 
 
 def rot_e3(theta) -> np.ndarray:
