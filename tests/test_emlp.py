@@ -480,6 +480,6 @@ def test_variants_without_hidden_layers_or_bilinear(rng):
         y, gy = net(torch.tensor(x)).detach().numpy(), net(torch.tensor(gx)).detach().numpy()
         np.testing.assert_allclose(groups.act(TRANS_ACT, "so2", y, theta, sign), gy, atol=1e-10)
     assert all(b.bil_out is None for b in nobil.blocks) and nobil.head.bil_out is None
-    assert lin.blocks == [] or len(lin.blocks) == 0
+    assert len(lin.blocks) == 0 and lin.head.bil_out is None
     # under the trivial group every linear map is allowed: the first layer is a full dense matrix
     assert triv.blocks[0].proj.K == TRANS_OBS.dim * triv.blocks[0].proj.out_features

@@ -33,15 +33,21 @@ the head's products (dot products of vectors, f2 x f2, odd x odd, ...) give ever
 * Gated nonlinearity: every component the group moves (vec, f2, odd ...) is multiplied by
   sigmoid(gate), one extra invariant gate scalar per component (the linear maps output H plus the gates,
   ``gated(H)``); invariant scalars go through swish s * sigmoid(s). Both commute with the group action.
-* Equivariant bilinear layer (this module's own construction, exactly equivariant, not Finzi's code):
-  two equivariant projections of the block input x onto pairs of component types (t_a, t_c) of gated(H),
-  their tensor products p = u (x) w (each an exactly equivariant feature of type t_a (x) t_c: scalar*scalar,
-  scalar*vec, vec (x) vec (dot, cross, outer products...), vec (x) f2, f2 (x) f2 ...; for the 1-D case a
-  plain product, e.g. odd*odd -> invariant), then an equivariant linear map Bo from all products back to
-  gated(H). The tensor products are computed as one elementwise product of gathered projections. Every
-  equivariant bilinear map factors as tensor product followed by an equivariant linear map, so this is
-  the general (low-rank) equivariant quadratic layer; it is what lets an invariant output depend on the
-  planar parts of vector inputs (through dot / cross products) and an odd net be nonlinear.
+* Equivariant bilinear layer (this module's own construction from the math, exactly equivariant):
+  equivariant affine projections u = U x + u0, v = V x + v0 of the block input onto copies of pairs of
+  component types (t_a, t_c), their tensor products p = u (x) v, and an equivariant linear map Bo from all
+  products to the block's output. Each p is an exactly equivariant feature of type t_a (x) t_c:
+  scalar * vec, vec (x) vec (its 9 coordinates hold the dot product, the e3-component of the cross
+  product, z*z, the frequency-1 and frequency-2 parts...), vec (x) f2, f2 (x) f2, and for 1-D types a plain
+  product (odd * odd is invariant, scalar * odd is odd). Every equivariant bilinear map factors as tensor
+  product followed by an equivariant linear map, so this is the general low-rank equivariant quadratic
+  layer (Finzi et al.'s bilinear layer W(x) x, whose weight W(x) is filled with x's own features of
+  matching type, is another map of this kind). Pairs of two invariant types are left out (swish already makes invariants nonlinear),
+  and so are pairs with a factor coordinate that no equivariant map to the output reads
+  (:func:`bilinear_slots`). The products are one elementwise product of the projections, gathered. This
+  layer is what lets an invariant output depend on the planar parts of vector inputs (through dot and
+  cross products; linear maps and gates alone only read their e3 components) and an odd net be nonlinear
+  in its odd inputs.
 
 Initialisation (documented choice, keeps activations of order one): coefficient c_k ~ N(0, gain^2 / fan_k),
 where fan_k is the fan-in, sum_j sum_l Q_l[i, j]^2, of the output rows of basis element k -- LeCun-normal
@@ -379,8 +385,8 @@ class EMLPBlock(nn.Module):
         return self._products(self.proj(x))
 
     def preactivation(self, x: torch.Tensor, weights=None) -> torch.Tensor:
-        """L x + b + Bo[products] in gated(hidden). ``weights``: (W, b) of proj and W of bil_out built by
-        the caller, or None to build this block's own."""
+        """L x + b + Bo[products] in rep_gated. ``weights``: (W, b) of proj and W of bil_out built by the
+        caller, or None to build this block's own."""
         Wp, bp, Wb = (self.proj.weight(), self.proj.bias(),
                       self.bil_out.weight() if self.bil_out is not None else None) if weights is None else weights
         z = self.proj(x, Wp, bp)
