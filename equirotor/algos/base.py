@@ -1,0 +1,349 @@
+"""The interface every learning algorithm implements, and the registry the trainer builds them from.
+
+The trainer (:mod:`equirotor.algos.trainer`) talks to an algorithm only through :class:`Algorithm`:
+
+    algo = build_algorithm("td3", problem, config, seed)
+    obs, _ = env.reset(seed=...)
+    while env_steps < total:
+        actions = algo.act(obs, explore=True)                 # dict agent -> (N, act_dim) in [-1, 1]
+        next_obs, rewards, terminated, truncated, info = env.step(actions)
+        algo.record(obs, actions, rewards, final_obs, terminated, truncated)   # once per vector-env step
+        env_steps += N
+        logs = algo.update(env_steps)                         # 0, 1 or several gradient steps
+        obs = next_obs
+
+Generic over K agents: ``problem.agents`` is ``("mono",)`` for the monolithic framework (K = 1) and
+``("trans", "yaw")`` for the modular one (K = 2). Every per-agent quantity is a ``dict`` keyed by agent
+name, in the order of ``problem.agents``.
+
+Conventions shared by all algorithms:
+- Observations are the env's normalised float32 vectors (N, obs_dim[agent]); actions are in [-1, 1]
+  (N, act_dim[agent]). ``act`` never returns values outside [-1, 1].
+- ``record(obs, actions, rewards, next_obs, terminated, truncated)``: ``obs``/``actions`` are exactly
+  what was passed to / returned by the preceding ``act`` call (so an on-policy algorithm may cache
+  log-probabilities or values computed in ``act`` and consume them here); ``next_obs`` is the true
+  successor observation, i.e. ``info["final_obs"]`` (which equals the returned obs on rows that did
+  not end). ``terminated`` (crash) and ``truncated`` (time limit, or the trainer's segment boundary)
+  are (N,) bool arrays shared by all agents. Bootstrapping masks only on termination.
+- ``update(env_steps)``: ``env_steps`` is the trainer's total number of vehicle-steps collected so far
+  (monotone). The algorithm decides how many gradient steps to take; off-policy algorithms use
+  :class:`UpdateCredit` so that fractional rates (0.1 = one gradient step every 10 vehicle-steps)
+  are exact. Returns scalar logs (floats) of the last gradient step, empty if none happened.
+- Randomness: an algorithm draws only from its own generators ``self.torch_gen`` (exploration noise,
+  target smoothing, regulariser noise, minibatch indices) and ``self.np_rng``; both are part of
+  ``state_dict`` so that a resumed run reproduces the uninterrupted one bit for bit on CPU.
+- ``state_dict()`` holds everything needed to resume (networks, targets, optimisers, counters,
+  RNG states, replay buffer) using only tensors, ints, floats, bools, str, None, lists, tuples and
+  dicts, so ``torch.load(path, weights_only=True)`` reads it.
+- ``actor_state()``: ``{agent: actor.state_dict()}`` only, for actor files (evaluation / export);
+  ``actor_spec()`` says how to rebuild each actor (builder kind, family, hidden sizes).
+"""
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass, field
+from fractions import Fraction
+from typing import Any, ClassVar, Mapping
+
+import numpy as np
+import torch
+
+__all__ = [
+    "ProblemSpec", "Algorithm", "UpdateCredit", "register_algorithm", "get_algorithm",
+    "build_algorithm", "algorithm_names", "numpy_rng_state", "set_numpy_rng_state",
+]
+
+FRAMEWORK_AGENTS = {"mono": ("mono",), "mod": ("trans", "yaw")}
+
+
+@dataclass(frozen=True)
+class ProblemSpec:
+    """What an algorithm needs to know about the environment it learns on.
+
+    Attributes:
+        framework: "mono" or "mod".
+        agents: agent names, ("mono",) or ("trans", "yaw").
+        obs_dims: {agent: observation size} (mono 23; trans 15, yaw 3).
+        act_dims: {agent: action size} (mono 4; trans 4, yaw 1).
+        hover_action: {agent: (act_dim,) float32 array}: the normalised action that commands hover
+            (total thrust f = m g mapped onto [-1, 1] by the env's ActionScale, moments / tau zero);
+            the target of the magnitude regulariser (SPEC section 7).
+        num_envs: vehicles stepped per ``env.step`` call (N), i.e. rows per ``record`` call.
+    """
+
+    framework: str
+    agents: tuple
+    obs_dims: Mapping[str, int]
+    act_dims: Mapping[str, int]
+    hover_action: Mapping[str, np.ndarray]
+    num_envs: int = 1
+
+    def __post_init__(self):
+        if self.framework not in FRAMEWORK_AGENTS:
+            raise ValueError(f"ProblemSpec.framework must be one of {sorted(FRAMEWORK_AGENTS)}, got {self.framework!r}")
+        agents = tuple(self.agents)
+        if agents != FRAMEWORK_AGENTS[self.framework]:
+            raise ValueError(
+                f"ProblemSpec.agents for framework {self.framework!r} must be {FRAMEWORK_AGENTS[self.framework]}, got {agents}"
+            )
+        object.__setattr__(self, "agents", agents)
+        for name in ("obs_dims", "act_dims", "hover_action"):
+            d = getattr(self, name)
+            if set(d) != set(agents):
+                raise ValueError(f"ProblemSpec.{name} must have one entry per agent {agents}, got keys {sorted(d)}")
+        hov = {}
+        for a in agents:
+            h = np.asarray(self.hover_action[a], dtype=np.float32).reshape(-1)
+            if h.shape != (int(self.act_dims[a]),) or not np.all(np.abs(h) <= 1.0):
+                raise ValueError(
+                    f"ProblemSpec.hover_action[{a!r}] must have shape ({self.act_dims[a]},) with entries in [-1, 1], got {h}"
+                )
+            hov[a] = h
+        object.__setattr__(self, "hover_action", hov)
+        object.__setattr__(self, "obs_dims", {a: int(self.obs_dims[a]) for a in agents})
+        object.__setattr__(self, "act_dims", {a: int(self.act_dims[a]) for a in agents})
+        if int(self.num_envs) < 1:
+            raise ValueError(f"ProblemSpec.num_envs must be >= 1, got {self.num_envs}")
+
+    @property
+    def joint_obs_dim(self) -> int:
+        return sum(self.obs_dims.values())
+
+    @property
+    def joint_act_dim(self) -> int:
+        return sum(self.act_dims.values())
+
+    @classmethod
+    def from_env(cls, env) -> "ProblemSpec":
+        """Build from a :class:`equirotor.envs.QuadVecEnv` (hover action from its ActionScale)."""
+        from .regularizers import hover_action_from_env
+
+        return cls(
+            framework=env.framework if hasattr(env, "framework") else _framework_of(env.agents),
+            agents=tuple(env.agents),
+            obs_dims=dict(env.obs_dims),
+            act_dims=dict(env.act_dims),
+            hover_action=hover_action_from_env(env),
+            num_envs=int(env.num_envs),
+        )
+
+    def to_json(self) -> dict:
+        return {
+            "framework": self.framework, "agents": list(self.agents), "obs_dims": dict(self.obs_dims),
+            "act_dims": dict(self.act_dims), "hover_action": {a: v.tolist() for a, v in self.hover_action.items()},
+            "num_envs": self.num_envs,
+        }
+
+
+def _framework_of(agents) -> str:
+    for fw, ag in FRAMEWORK_AGENTS.items():
+        if tuple(agents) == ag:
+            return fw
+    raise ValueError(f"agents {tuple(agents)} match no framework; expected one of {FRAMEWORK_AGENTS}")
+
+
+class UpdateCredit:
+    """Exact fractional update counting: ``rate`` gradient steps per vehicle-step.
+
+    ``rate`` is turned into a Fraction (0.1 -> 1/10 exactly), so 10 vehicle-steps always give one
+    gradient step, never 0.99999 of one. ``take(new_env_steps)`` returns the integer number of
+    gradient steps now due and keeps the remainder.
+    """
+
+    def __init__(self, rate: float):
+        r = Fraction(str(rate)).limit_denominator(10**6)
+        if r <= 0:
+            raise ValueError(f"updates_per_step must be > 0, got {rate}")
+        self.rate = r
+        self.credit = Fraction(0)
+
+    def take(self, new_env_steps: int) -> int:
+        if new_env_steps < 0:
+            raise ValueError(f"env_steps must not decrease (got a step of {new_env_steps})")
+        self.credit += self.rate * int(new_env_steps)
+        n = int(self.credit)  # floor, credit >= 0
+        self.credit -= n
+        return n
+
+    def state_dict(self) -> dict:
+        return {"num": self.credit.numerator, "den": self.credit.denominator}
+
+    def load_state_dict(self, s: dict) -> None:
+        self.credit = Fraction(int(s["num"]), int(s["den"]))
+
+
+def numpy_rng_state(rng: np.random.Generator) -> dict:
+    """Generator state as plain ints / str (weights_only-loadable). PCG64 state ints exceed 64 bits,
+    so they are stored as decimal strings."""
+    st = rng.bit_generator.state
+    return {
+        "bit_generator": st["bit_generator"],
+        "state": str(st["state"]["state"]), "inc": str(st["state"]["inc"]),
+        "has_uint32": int(st["has_uint32"]), "uinteger": int(st["uinteger"]),
+    }
+
+
+def set_numpy_rng_state(rng: np.random.Generator, s: dict) -> None:
+    if s["bit_generator"] != rng.bit_generator.state["bit_generator"]:
+        raise ValueError(f"numpy RNG kind mismatch: checkpoint has {s['bit_generator']}")
+    rng.bit_generator.state = {
+        "bit_generator": s["bit_generator"],
+        "state": {"state": int(s["state"]), "inc": int(s["inc"])},
+        "has_uint32": int(s["has_uint32"]), "uinteger": int(s["uinteger"]),
+    }
+
+
+class Algorithm(abc.ABC):
+    """Base class of TD3 / SAC / PPO (see the module docstring for the calling contract).
+
+    Subclasses set ``name`` (registry key), ``actor_kind`` ("deterministic": nets.build_actor;
+    "stochastic": nets.build_stochastic_actor, evaluated with ``deterministic=True``) and
+    ``off_policy``; they implement ``act``, ``record``, ``update``, ``_algo_state``,
+    ``_load_algo_state`` and ``actors``. The base class handles seeds, counters and RNG state.
+
+    Constructor: ``Algo(problem: ProblemSpec, config: TrainConfig, seed: int, device="cpu")``.
+    ``config`` is an :class:`equirotor.algos.config.TrainConfig` (framework, family, ctde, lrs,
+    batch size, per-algorithm sub-config ``config.td3`` / ``config.sac`` / ``config.ppo``, ...).
+    """
+
+    name: ClassVar[str] = ""
+    actor_kind: ClassVar[str] = "deterministic"
+    off_policy: ClassVar[bool] = True
+
+    def __init__(self, problem: ProblemSpec, config, seed: int, device: str | torch.device = "cpu"):
+        self.problem = problem
+        self.config = config
+        self.agents: tuple = problem.agents
+        self.seed = int(seed)
+        self.device = torch.device(device)
+        # Own generators: nothing an algorithm draws touches numpy/torch global state.
+        self.torch_gen = torch.Generator(device="cpu").manual_seed(self.seed)
+        self.np_rng = np.random.default_rng(self.seed)
+        self.env_steps = 0      # vehicle-steps seen by record()
+        self.grad_steps = 0     # critic (or PPO minibatch) gradient steps taken
+
+    # ---- the trainer's calls -------------------------------------------------------------------
+    @abc.abstractmethod
+    def act(self, obs: dict, explore: bool) -> dict:
+        """obs {agent: (N, obs_dim) float32} -> {agent: (N, act_dim) float32 in [-1, 1]}.
+        ``explore=False``: the deterministic policy (mean / noiseless actor); it must not draw from
+        the algorithm's generators (evaluation runs between training steps must not shift them)."""
+
+    @abc.abstractmethod
+    def record(self, obs: dict, actions: dict, rewards: dict, next_obs: dict,
+               terminated: np.ndarray, truncated: np.ndarray) -> None:
+        """Store one vector-env step of N rows; implementations must add N to ``self.env_steps``."""
+
+    @abc.abstractmethod
+    def update(self, env_steps: int) -> dict:
+        """Take the gradient steps now due; returns {name: float} logs (may be empty)."""
+
+    @abc.abstractmethod
+    def actors(self) -> dict:
+        """{agent: torch.nn.Module} the current actors (deterministic or stochastic per actor_kind)."""
+
+    def actor_spec(self) -> dict:
+        """{agent: dict} how to rebuild each actor, written next to actor_<agent>.pt as JSON: the nets'
+        ``build_spec`` (builder, framework, agent, family, hidden, ...) plus obs/act sizes."""
+        out = {}
+        for a, m in self.actors().items():
+            spec = dict(getattr(m, "build_spec", {}))
+            spec.setdefault("builder", "actor" if self.actor_kind == "deterministic" else "stochastic_actor")
+            spec.setdefault("framework", self.problem.framework)
+            spec.setdefault("agent", a)
+            spec.setdefault("family", self.config.net)
+            out[a] = {"build_spec": spec, "actor_kind": self.actor_kind, "algo": self.name,
+                      "obs_dim": self.problem.obs_dims[a], "act_dim": self.problem.act_dims[a]}
+        return out
+
+    def actor_state(self) -> dict:
+        """{agent: actor state_dict} (tensors only) for actor-only files."""
+        return {a: {k: v.detach().clone() for k, v in m.state_dict().items()} for a, m in self.actors().items()}
+
+    # ---- checkpointing -------------------------------------------------------------------------
+    @abc.abstractmethod
+    def _algo_state(self) -> dict:
+        """Networks, targets, optimisers, buffers, algorithm counters (weights_only-loadable)."""
+
+    @abc.abstractmethod
+    def _load_algo_state(self, state: dict) -> None:
+        """Inverse of _algo_state."""
+
+    def state_dict(self) -> dict:
+        return {
+            "algo": self.name,
+            "seed": self.seed,
+            "env_steps": int(self.env_steps),
+            "grad_steps": int(self.grad_steps),
+            "torch_gen": self.torch_gen.get_state(),
+            "np_rng": numpy_rng_state(self.np_rng),
+            "impl": self._algo_state(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        if state.get("algo") != self.name:
+            raise ValueError(f"checkpoint is for algorithm {state.get('algo')!r}, not {self.name!r}")
+        self.seed = int(state["seed"])
+        self.env_steps = int(state["env_steps"])
+        self.grad_steps = int(state["grad_steps"])
+        self.torch_gen.set_state(state["torch_gen"])
+        set_numpy_rng_state(self.np_rng, state["np_rng"])
+        self._load_algo_state(state["impl"])
+
+    # ---- helpers shared by implementations ----------------------------------------------------
+    def _obs_tensors(self, obs: dict) -> dict:
+        return {a: torch.as_tensor(np.asarray(obs[a], dtype=np.float32), device=self.device) for a in self.agents}
+
+    def _check_obs(self, obs: dict) -> None:
+        for a in self.agents:
+            if a not in obs:
+                raise ValueError(f"obs is missing agent {a!r}; expected agents {self.agents}")
+            o = obs[a]
+            if o.ndim != 2 or o.shape[1] != self.problem.obs_dims[a]:
+                raise ValueError(f"obs[{a!r}] must have shape (N, {self.problem.obs_dims[a]}), got {tuple(o.shape)}")
+
+
+_REGISTRY: dict[str, type] = {}
+
+
+def register_algorithm(name: str):
+    """Class decorator: ``@register_algorithm("td3") class TD3(Algorithm): ...``."""
+
+    def deco(cls):
+        if not (isinstance(cls, type) and issubclass(cls, Algorithm)):
+            raise TypeError(f"register_algorithm({name!r}) must decorate an Algorithm subclass")
+        if name in _REGISTRY and _REGISTRY[name] is not cls:
+            raise ValueError(f"algorithm {name!r} is already registered ({_REGISTRY[name].__qualname__})")
+        cls.name = name
+        _REGISTRY[name] = cls
+        return cls
+
+    return deco
+
+
+def _import_builtin() -> None:
+    # Importing the modules registers them; sac/ppo may be missing while under construction.
+    import importlib
+
+    for mod in ("td3", "sac", "ppo"):
+        try:
+            importlib.import_module(f"{__package__}.{mod}")
+        except ModuleNotFoundError as e:
+            if e.name != f"{__package__}.{mod}":
+                raise
+
+
+def algorithm_names() -> tuple:
+    _import_builtin()
+    return tuple(sorted(_REGISTRY))
+
+
+def get_algorithm(name: str) -> type:
+    _import_builtin()
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown algorithm {name!r}; choose one of {sorted(_REGISTRY)}")
+    return _REGISTRY[name]
+
+
+def build_algorithm(name: str, problem: ProblemSpec, config, seed: int, device="cpu") -> Algorithm:
+    return get_algorithm(name)(problem, config, seed, device=device)

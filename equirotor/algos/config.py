@@ -1,0 +1,459 @@
+"""Typed, validated training configuration (SPEC section 7 hyperparameters), presets and overrides.
+
+    cfg = make_config("mod-emlp", algo="td3", seed=0, overrides=["td3.policy_delay=2", "net=inv"])
+
+Every field has a documented default; ``validate()`` (run on construction and after every override)
+raises ``ConfigError`` (a ValueError) naming the field and the allowed range. Counts of "env steps"
+are vehicle-steps: one ``QuadVecEnv.step`` with N vehicles is N env steps.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import typing
+from dataclasses import dataclass, field
+from typing import Any, Optional
+
+__all__ = [
+    "ConfigError", "TD3Config", "SACConfig", "PPOConfig", "TrainConfig", "PRESETS", "DEMO", "make_config",
+    "apply_overrides", "config_from_dict", "parse_value",
+]
+
+ALGOS = ("td3", "sac", "ppo")
+FRAMEWORKS = ("mono", "mod")
+FAMILIES = ("mlp", "emlp", "inv")
+
+
+class ConfigError(ValueError):
+    """A configuration field is unknown or out of range; the message names it."""
+
+
+def _need(cond: bool, name: str, rule: str, value) -> None:
+    if not cond:
+        raise ConfigError(f"{name} must be {rule}, got {value!r}")
+
+
+def _check_fraction(name, v, lo=0.0, hi=1.0, lo_open=False, hi_open=False):
+    ok = (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
+    _need(isinstance(v, (int, float)) and ok, name,
+          f"in {'(' if lo_open else '['}{lo}, {hi}{')' if hi_open else ']'}", v)
+
+
+@dataclass
+class TD3Config:
+    """TD3 (SPEC section 7 / paper table).
+
+    tau: Polyak rate of the target networks per critic update.
+    policy_delay: critic updates per actor (and target) update.
+    expl_noise_start, expl_noise_end: std of the Gaussian exploration noise on the [-1, 1] action,
+        decayed linearly over ``noise_decay_steps`` env steps (None = the run's schedule_steps).
+    target_noise, target_noise_clip: target policy smoothing noise std and clip.
+    stack_critics: CTDE only: evaluate all agents' twin critics (which see the same joint input) as one
+        ensemble of 2K members (one batched matmul instead of K); numerically the same model.
+    """
+
+    tau: float = 0.005
+    policy_delay: int = 3
+    expl_noise_start: float = 0.3
+    expl_noise_end: float = 0.05
+    noise_decay_steps: Optional[int] = None
+    target_noise: float = 0.2
+    target_noise_clip: float = 0.5
+    stack_critics: bool = True
+
+    def validate(self, p="td3"):
+        _check_fraction(f"{p}.tau", self.tau, 0.0, 1.0, lo_open=True)
+        _need(isinstance(self.policy_delay, int) and self.policy_delay >= 1, f"{p}.policy_delay", "an int >= 1", self.policy_delay)
+        for n in ("expl_noise_start", "expl_noise_end", "target_noise", "target_noise_clip"):
+            _check_fraction(f"{p}.{n}", getattr(self, n), 0.0, 2.0)
+        _need(self.noise_decay_steps is None or (isinstance(self.noise_decay_steps, int) and self.noise_decay_steps >= 1),
+              f"{p}.noise_decay_steps", "None or an int >= 1", self.noise_decay_steps)
+
+
+@dataclass
+class SACConfig:
+    """SAC (SPEC section 7).
+
+    alpha: entropy temperature (fixed unless ``autotune``).
+    autotune: learn log(alpha) towards ``target_entropy`` (None = -act_dim of each agent).
+    alpha_lr: learning rate of log(alpha) when autotuning.
+    tau: Polyak rate of the target critics; target_update_every: critic updates per target update.
+    """
+
+    alpha: float = 0.05
+    autotune: bool = False
+    target_entropy: Optional[float] = None
+    alpha_lr: float = 3e-4
+    tau: float = 0.005
+    target_update_every: int = 3
+
+    def validate(self, p="sac"):
+        _need(isinstance(self.alpha, (int, float)) and self.alpha >= 0, f"{p}.alpha", ">= 0", self.alpha)
+        _need(isinstance(self.alpha_lr, (int, float)) and self.alpha_lr > 0, f"{p}.alpha_lr", "> 0", self.alpha_lr)
+        _check_fraction(f"{p}.tau", self.tau, 0.0, 1.0, lo_open=True)
+        _need(isinstance(self.target_update_every, int) and self.target_update_every >= 1,
+              f"{p}.target_update_every", "an int >= 1", self.target_update_every)
+        _need(self.target_entropy is None or isinstance(self.target_entropy, (int, float)),
+              f"{p}.target_entropy", "None or a float", self.target_entropy)
+
+
+@dataclass
+class PPOConfig:
+    """PPO (SPEC section 7).
+
+    horizon: vehicle-steps collected per rollout (spread over num_envs vehicles).
+    epochs, minibatch_size: passes over the rollout and rows per gradient step.
+    clip: ratio clip; gae_lambda: GAE lambda; entropy_coef: entropy bonus weight.
+    l2: L2 penalty (AdamW weight decay) of the PPO networks.
+    value_coef: weight of the value loss; value_clip: optional value-function clip (None = off).
+    normalize_advantages: standardise advantages per minibatch.
+    target_kl: stop the epoch loop early when the approximate KL exceeds it (None = never).
+    """
+
+    horizon: int = 7000
+    epochs: int = 20
+    minibatch_size: int = 128
+    clip: float = 0.2
+    gae_lambda: float = 0.9
+    entropy_coef: float = 1e-2
+    l2: float = 1e-4
+    value_coef: float = 0.5
+    value_clip: Optional[float] = None
+    normalize_advantages: bool = True
+    target_kl: Optional[float] = None
+
+    def validate(self, p="ppo"):
+        for n in ("horizon", "epochs", "minibatch_size"):
+            v = getattr(self, n)
+            _need(isinstance(v, int) and v >= 1, f"{p}.{n}", "an int >= 1", v)
+        _check_fraction(f"{p}.clip", self.clip, 0.0, 1.0, lo_open=True)
+        _check_fraction(f"{p}.gae_lambda", self.gae_lambda, 0.0, 1.0)
+        for n in ("entropy_coef", "l2", "value_coef"):
+            v = getattr(self, n)
+            _need(isinstance(v, (int, float)) and v >= 0, f"{p}.{n}", ">= 0", v)
+        for n in ("value_clip", "target_kl"):
+            v = getattr(self, n)
+            _need(v is None or (isinstance(v, (int, float)) and v > 0), f"{p}.{n}", "None or > 0", v)
+
+
+@dataclass
+class TrainConfig:
+    """One training run.
+
+    Problem:
+        algo: "td3" | "sac" | "ppo".
+        framework: "mono" (one agent) | "mod" (agents trans, yaw).
+        net: network family "mlp" | "emlp" | "inv".
+        ctde: modular only: centralised critics (joint obs/act); False = DTDE (local critics).
+        trajectory: training task (SPEC: "stabilise").
+        env: overrides of :class:`equirotor.envs.EnvConfig` fields, e.g. {"domain_randomization": False}.
+        actor_hidden / critic_hidden: hidden sizes for every actor / critic (None = paper sizes:
+            critics 2x62, mono actor 2x24, trans 2x16, yaw 2x4).
+    Run length and collection:
+        seed; total_steps: env steps (vehicle-steps) to train; num_envs: vehicles per env.step.
+        updates_per_step: off-policy gradient steps per env step (fractional allowed: 0.1 = one
+            every 10 env steps). learning_starts: env steps of uniform random actions before the
+            first gradient step (off-policy only).
+    Optimisation (SPEC section 7):
+        gamma; batch_size; buffer_size (replay capacity, rows); actor_lr -> actor_lr_min and
+        critic_lr -> critic_lr_min with SGDR cosine warm restarts (see schedules.py: lr_restarts
+        cycles, each lr_restart_mult times longer than the previous, the first lasting
+        lr_restart_period env steps; None = chosen so the cycles exactly fill schedule_steps);
+        schedule_steps: horizon (env steps) of the lr and exploration-noise schedules. It is
+        deliberately independent of total_steps, so that ``--resume RUN --steps TOTAL`` reproduces
+        a run launched with TOTAL from the start (the schedules never depend on where a run stops);
+        grad_clip: global grad-norm clip; weight_decay: AdamW decoupled weight decay (PyTorch's
+        default 0.01; PPO uses ppo.l2 instead).
+    Policy regularisation (SPEC section 7; see regularizers.py): reg_temporal (lambda_T),
+        reg_spatial (lambda_S) with observation noise std reg_spatial_std, reg_magnitude (lambda_M).
+    Evaluation / logging (SPEC section 8):
+        eval_every env steps; eval_episodes run as one batched eval env for eval_steps steps
+        (None = the env's evaluation length, 1000 steps = 5 s; shorter only for quick tests); eval_seed: seed of the eval env (same initial states at every evaluation).
+        checkpoint_every: env steps between checkpoints = segment length; all vehicles' episodes are
+            cut (as truncations) at segment boundaries so that the env state at a checkpoint is
+            a function of (seed, segment) only (trainer.py). None = num_envs x the env's training
+            time limit (4000), so segments never cut episodes shorter than the time limit.
+        log_every: env steps between TensorBoard scalar writes.
+    Compute: torch_threads (1 = one process per seed), device.
+    """
+
+    algo: str = "td3"
+    framework: str = "mod"
+    net: str = "emlp"
+    ctde: bool = True
+    trajectory: str = "stabilise"
+    env: dict = field(default_factory=dict)
+    actor_hidden: Optional[tuple] = None
+    critic_hidden: Optional[tuple] = None
+    seed: int = 0
+    total_steps: int = 300_000
+    num_envs: int = 8
+    updates_per_step: float = 1.0
+    learning_starts: int = 5_000
+    gamma: float = 0.99
+    batch_size: int = 256
+    buffer_size: int = 1_000_000
+    actor_lr: float = 3e-4
+    actor_lr_min: float = 1e-5
+    critic_lr: float = 2e-4
+    critic_lr_min: float = 1e-5
+    lr_restarts: int = 3
+    lr_restart_mult: float = 2.0
+    lr_restart_period: Optional[int] = None
+    schedule_steps: int = 300_000
+    grad_clip: float = 100.0
+    weight_decay: float = 0.01
+    reg_temporal: float = 0.4
+    reg_spatial: float = 0.3
+    reg_spatial_std: float = 0.05
+    reg_magnitude: float = 0.6
+    eval_every: int = 2_000
+    eval_episodes: int = 10
+    eval_steps: Optional[int] = None
+    eval_seed: int = 1_000_003
+    checkpoint_every: Optional[int] = None
+    log_every: int = 1_000
+    torch_threads: int = 1
+    device: str = "cpu"
+    preset: Optional[str] = None
+    td3: TD3Config = field(default_factory=TD3Config)
+    sac: SACConfig = field(default_factory=SACConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+
+    def __post_init__(self):
+        for name in ("td3", "sac", "ppo"):
+            v = getattr(self, name)
+            if isinstance(v, dict):
+                setattr(self, name, _sub_from_dict(_SUB[name], v, name))
+        for name in ("actor_hidden", "critic_hidden"):
+            v = getattr(self, name)
+            if isinstance(v, list):
+                setattr(self, name, tuple(v))
+        self.validate()
+
+    @property
+    def agents(self) -> tuple:
+        return {"mono": ("mono",), "mod": ("trans", "yaw")}[self.framework]
+
+    def validate(self) -> "TrainConfig":
+        _need(self.algo in ALGOS, "algo", f"one of {ALGOS}", self.algo)
+        _need(self.framework in FRAMEWORKS, "framework", f"one of {FRAMEWORKS}", self.framework)
+        _need(self.net in FAMILIES, "net", f"one of {FAMILIES}", self.net)
+        _need(isinstance(self.ctde, bool), "ctde", "a bool", self.ctde)
+        _need(isinstance(self.trajectory, str) and self.trajectory, "trajectory", "a trajectory name", self.trajectory)
+        _need(isinstance(self.env, dict), "env", "a dict of EnvConfig overrides", self.env)
+        for name in ("actor_hidden", "critic_hidden"):
+            v = getattr(self, name)
+            _need(v is None or (isinstance(v, tuple) and len(v) >= 1 and all(isinstance(h, int) and h >= 1 for h in v)),
+                  name, "None or a tuple of ints >= 1 (e.g. 64,64)", v)
+        ints_ge = {
+            "seed": 0, "total_steps": 1, "num_envs": 1, "learning_starts": 0, "batch_size": 1, "buffer_size": 1,
+            "lr_restarts": 1, "schedule_steps": 1, "eval_every": 1, "eval_episodes": 1, "eval_seed": 0, "log_every": 1, "torch_threads": 1,
+        }
+        for name, lo in ints_ge.items():
+            v = getattr(self, name)
+            _need(isinstance(v, int) and not isinstance(v, bool) and v >= lo, name, f"an int >= {lo}", v)
+        _need(isinstance(self.updates_per_step, (int, float)) and 0 < self.updates_per_step <= 64,
+              "updates_per_step", "in (0, 64]", self.updates_per_step)
+        _check_fraction("gamma", self.gamma, 0.0, 1.0, hi_open=True)
+        for name in ("actor_lr", "critic_lr", "actor_lr_min", "critic_lr_min"):
+            v = getattr(self, name)
+            _need(isinstance(v, (int, float)) and 0 < v < 1, name, "in (0, 1)", v)
+        _need(self.actor_lr_min <= self.actor_lr, "actor_lr_min", f"<= actor_lr = {self.actor_lr}", self.actor_lr_min)
+        _need(self.critic_lr_min <= self.critic_lr, "critic_lr_min", f"<= critic_lr = {self.critic_lr}", self.critic_lr_min)
+        _need(isinstance(self.lr_restart_mult, (int, float)) and self.lr_restart_mult >= 1,
+              "lr_restart_mult", ">= 1", self.lr_restart_mult)
+        _need(self.lr_restart_period is None or (isinstance(self.lr_restart_period, int) and self.lr_restart_period >= 1),
+              "lr_restart_period", "None or an int >= 1", self.lr_restart_period)
+        _need(isinstance(self.grad_clip, (int, float)) and self.grad_clip > 0, "grad_clip", "> 0", self.grad_clip)
+        for name in ("weight_decay", "reg_temporal", "reg_spatial", "reg_spatial_std", "reg_magnitude"):
+            v = getattr(self, name)
+            _need(isinstance(v, (int, float)) and 0 <= v <= 10, name, "in [0, 10]", v)
+        _need(self.eval_steps is None or (isinstance(self.eval_steps, int) and self.eval_steps >= 1),
+              "eval_steps", "None or an int >= 1", self.eval_steps)
+        if self.checkpoint_every is not None:
+            _need(isinstance(self.checkpoint_every, int) and self.checkpoint_every >= self.num_envs
+                  and self.checkpoint_every % self.num_envs == 0,
+                  "checkpoint_every", f"None or a positive multiple of num_envs = {self.num_envs}", self.checkpoint_every)
+        _need(self.device == "cpu" or self.device.startswith("cuda"), "device", '"cpu" or "cuda[:i]"', self.device)
+        _need(self.buffer_size >= self.batch_size, "buffer_size", f">= batch_size = {self.batch_size}", self.buffer_size)
+        self.td3.validate()
+        self.sac.validate()
+        self.ppo.validate()
+        return self
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        for name in ("actor_hidden", "critic_hidden"):
+            if d[name] is not None:
+                d[name] = list(d[name])
+        return d
+
+    def to_json(self, **kw) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True, **kw)
+
+    def replace(self, **changes) -> "TrainConfig":
+        return config_from_dict({**self.to_dict(), **changes})
+
+    @property
+    def run_name(self) -> str:
+        base = f"{self.framework}-{self.net}"
+        if self.framework == "mod" and not self.ctde:
+            base += "-dtde"
+        return f"{base}-{self.algo}-s{self.seed}"
+
+
+_SUB = {"td3": TD3Config, "sac": SACConfig, "ppo": PPOConfig}
+
+# The README's quick default (``equirotor train --demo``): a short mod-emlp TD3 run tuned to reach a
+# good stabilising policy within a few CPU minutes (see bench/bench_train.py for the measurements).
+DEMO = {
+    "preset": "mod-emlp",
+    "overrides": ("total_steps=100000", "num_envs=16", "updates_per_step=0.25"),
+}
+
+PRESETS = {
+    "mono-mlp": {"framework": "mono", "net": "mlp"},
+    "mono-emlp": {"framework": "mono", "net": "emlp"},
+    "mod-mlp": {"framework": "mod", "net": "mlp"},
+    "mod-emlp": {"framework": "mod", "net": "emlp"},
+}
+
+
+def _sub_from_dict(cls, d: dict, prefix: str):
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(d) - names)
+    if unknown:
+        raise ConfigError(f"unknown field {prefix}.{unknown[0]}; {prefix} fields are {sorted(names)}")
+    obj = cls(**d)
+    return obj
+
+
+def config_from_dict(d: dict) -> TrainConfig:
+    """Inverse of ``TrainConfig.to_dict`` (config.json); unknown keys are errors."""
+    names = {f.name for f in dataclasses.fields(TrainConfig)}
+    unknown = sorted(set(d) - names)
+    if unknown:
+        raise ConfigError(f"unknown config field {unknown[0]!r}; fields are {sorted(names)}")
+    d = dict(d)
+    for k in _SUB:
+        if k in d and isinstance(d[k], dict):
+            d[k] = _sub_from_dict(_SUB[k], d[k], k)
+    return TrainConfig(**d)
+
+
+def _field_types(cls) -> dict:
+    return typing.get_type_hints(cls)
+
+
+def parse_value(text: str, typ, name: str):
+    """Parse the CLI text of ``name=text`` into ``typ`` (int, float, bool, str, Optional[...], tuple of ints)."""
+    origin = typing.get_origin(typ)
+    args = typing.get_args(typ)
+    if origin is typing.Union and type(None) in args:
+        if text.strip().lower() in ("none", "null", ""):
+            return None
+        inner = [a for a in args if a is not type(None)][0]
+        return parse_value(text, inner, name)
+    if typ is bool:
+        t = text.strip().lower()
+        if t in ("1", "true", "yes", "on"):
+            return True
+        if t in ("0", "false", "no", "off"):
+            return False
+        raise ConfigError(f"{name} must be a bool (true/false), got {text!r}")
+    if typ is int:
+        try:
+            f = float(text)
+        except ValueError:
+            raise ConfigError(f"{name} must be an int, got {text!r}") from None
+        if not f.is_integer():
+            raise ConfigError(f"{name} must be an int, got {text!r}")
+        return int(f)
+    if typ is float:
+        try:
+            return float(text)
+        except ValueError:
+            raise ConfigError(f"{name} must be a number, got {text!r}") from None
+    if typ is str:
+        return text
+    if typ is tuple or origin is tuple:
+        try:
+            return tuple(int(t) for t in text.replace("x", ",").split(",") if t.strip())
+        except ValueError:
+            raise ConfigError(f"{name} must be comma-separated ints (e.g. 64,64), got {text!r}") from None
+    if typ is dict or origin is dict:
+        try:
+            v = json.loads(text)
+        except json.JSONDecodeError:
+            raise ConfigError(f"{name} must be a JSON object, got {text!r}") from None
+        if not isinstance(v, dict):
+            raise ConfigError(f"{name} must be a JSON object, got {text!r}")
+        return v
+    raise ConfigError(f"{name}: cannot parse values of type {typ}")
+
+
+def apply_overrides(cfg: TrainConfig, overrides) -> TrainConfig:
+    """Apply ``key=value`` strings (``batch_size=128``, ``td3.policy_delay=2``, ``env.saturate=false``).
+    Returns a new, validated config; unknown keys and bad values raise ConfigError naming the key."""
+    d = cfg.to_dict()
+    top_types = _field_types(TrainConfig)
+    for item in overrides or ():
+        if "=" not in item:
+            raise ConfigError(f"override {item!r} must look like key=value (e.g. td3.policy_delay=2)")
+        key, text = item.split("=", 1)
+        key = key.strip()
+        parts = key.split(".")
+        if len(parts) == 2 and parts[0] in _SUB:
+            sub, name = parts
+            types = _field_types(_SUB[sub])
+            if name not in types:
+                raise ConfigError(f"unknown field {key!r}; {sub} fields are {sorted(types)}")
+            d[sub][name] = parse_value(text, types[name], key)
+        elif len(parts) == 2 and parts[0] == "env":
+            d["env"][parts[1]] = _parse_env_value(parts[1], text)
+        elif len(parts) == 1:
+            if key not in top_types or key in _SUB:
+                raise ConfigError(f"unknown config field {key!r}; fields are {sorted(top_types)}")
+            d[key] = parse_value(text, top_types[key], key)
+        else:
+            raise ConfigError(f"unknown config field {key!r}")
+    return config_from_dict(d)
+
+
+def _parse_env_value(name: str, text: str):
+    """EnvConfig field by name, typed from EnvConfig's own annotations when the env is available."""
+    try:
+        from ..envs import EnvConfig
+    except ImportError:  # env layer not importable: fall back to JSON literals
+        EnvConfig = None
+    if EnvConfig is not None:
+        types = typing.get_type_hints(EnvConfig)
+        if name not in types:
+            raise ConfigError(f"unknown field env.{name}; EnvConfig fields are {sorted(types)}")
+        typ = types[name]
+        if typ in (int, float, bool, str) or typing.get_origin(typ) is typing.Union:
+            return parse_value(text, typ, f"env.{name}")
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def make_config(preset: Optional[str] = None, overrides=(), **fields) -> TrainConfig:
+    """Preset (``mono-mlp``, ``mono-emlp``, ``mod-mlp``, ``mod-emlp``) + explicit fields + ``key=value``
+    overrides, in that order of precedence (later wins)."""
+    d: dict[str, Any] = {}
+    if preset is not None:
+        if preset not in PRESETS:
+            raise ConfigError(f"unknown preset {preset!r}; choose one of {sorted(PRESETS)}")
+        d.update(PRESETS[preset])
+        d["preset"] = preset
+    names = {f.name for f in dataclasses.fields(TrainConfig)}
+    for k, v in fields.items():
+        if k not in names:
+            raise ConfigError(f"unknown config field {k!r}; fields are {sorted(names)}")
+        if v is not None:
+            d[k] = v
+    cfg = TrainConfig(**d)
+    return apply_overrides(cfg, overrides)

@@ -1,0 +1,116 @@
+"""Policy regularisation added to every actor loss (SPEC section 7).
+
+For a minibatch of B transitions (s_b, s'_b) and an actor pi (the deterministic action; for a
+stochastic actor the caller passes the policy function it regularises, e.g. the squashed mean):
+
+    L_T = (1/B) sum_b || pi(s_b) - pi(s'_b) ||^2                         temporal smoothness
+    L_S = (1/B) sum_b || pi(s_b) - pi(s_b + eps_b) ||^2,  eps_b ~ N(0, sigma^2 I), sigma = 0.05
+    L_M = (1/B) sum_b || pi(s_b) - a_hover ||^2                           magnitude (towards hover)
+    L_reg = lambda_T L_T + lambda_S L_S + lambda_M L_M,   lambda = (0.4, 0.3, 0.6)
+
+|| . ||^2 is the squared Euclidean norm over the action's components (summed, not averaged, over
+act_dim, as SPEC writes it; the reference code's ``F.mse_loss`` would average over act_dim too, i.e.
+divide each term by act_dim). eps_b is drawn independently per sample and per observation
+coordinate, in normalised observation units, on the observation (not the action). Gradients flow
+through every pi(.) evaluation (pi(s'), pi(s + eps) included). s' is the true successor (the last
+observation of an ended episode, not the reset one). a_hover is the normalised action that commands
+hover: total thrust f = m g (nominal parameters) mapped onto [-1, 1] by the env's ActionScale,
+moments / tau / M3 zero.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+__all__ = ["RegWeights", "regularizer_terms", "regularized_actions", "spatial_noise", "hover_action_from_env",
+           "hover_action"]
+
+
+@dataclass(frozen=True)
+class RegWeights:
+    """lambda_T, lambda_S, lambda_M and the spatial noise std sigma (normalised observation units)."""
+
+    temporal: float = 0.4
+    spatial: float = 0.3
+    magnitude: float = 0.6
+    spatial_std: float = 0.05
+
+    @classmethod
+    def from_config(cls, config) -> "RegWeights":
+        return cls(config.reg_temporal, config.reg_spatial, config.reg_magnitude, config.reg_spatial_std)
+
+
+def spatial_noise(obs: torch.Tensor, std: float, generator: torch.Generator) -> torch.Tensor:
+    """eps ~ N(0, std^2), one independent draw per sample and coordinate, same shape/dtype as obs."""
+    eps = torch.randn(obs.shape, generator=generator, dtype=obs.dtype, device="cpu")
+    return eps.to(obs.device) * std
+
+
+def _sqnorm_mean(d: torch.Tensor) -> torch.Tensor:
+    return d.pow(2).sum(dim=-1).mean()
+
+
+def regularizer_terms(a: torch.Tensor, a_next: torch.Tensor, a_noisy: torch.Tensor, hover: torch.Tensor) -> dict:
+    """The three unweighted terms L_T, L_S, L_M (each a scalar tensor); a, a_next, a_noisy (B, act_dim),
+    hover (act_dim,)."""
+    return {
+        "temporal": _sqnorm_mean(a - a_next),
+        "spatial": _sqnorm_mean(a - a_noisy),
+        "magnitude": _sqnorm_mean(a - hover),
+    }
+
+
+def regularized_actions(policy, obs: torch.Tensor, next_obs: torch.Tensor, hover: torch.Tensor,
+                        weights: RegWeights, generator: torch.Generator):
+    """Evaluate pi(s) and the regulariser in one batched forward pass.
+
+    Args:
+        policy: callable (M, obs_dim) -> (M, act_dim), differentiable.
+        obs, next_obs: (B, obs_dim); hover: (act_dim,) tensor.
+    Returns:
+        (a, reg_loss, terms): a = pi(obs) (B, act_dim) for the main actor loss, reg_loss the weighted
+        sum (scalar tensor), terms {"temporal","spatial","magnitude"} unweighted floats for logging.
+    Skips the extra forward rows whose weight is zero (the noise is still drawn, so the RNG stream
+    does not depend on the weights).
+    """
+    B = obs.shape[0]
+    eps = spatial_noise(obs, weights.spatial_std, generator)
+    parts = [obs]
+    if weights.temporal:
+        parts.append(next_obs)
+    if weights.spatial:
+        parts.append(obs + eps)
+    out = policy(torch.cat(parts, 0)) if len(parts) > 1 else policy(obs)
+    a = out[:B]
+    k = 1
+    zero = a.new_zeros(())
+    terms = {}
+    if weights.temporal:
+        terms["temporal"] = _sqnorm_mean(a - out[k * B:(k + 1) * B])
+        k += 1
+    else:
+        terms["temporal"] = zero
+    if weights.spatial:
+        terms["spatial"] = _sqnorm_mean(a - out[k * B:(k + 1) * B])
+    else:
+        terms["spatial"] = zero
+    terms["magnitude"] = _sqnorm_mean(a - hover) if weights.magnitude else zero
+    reg = weights.temporal * terms["temporal"] + weights.spatial * terms["spatial"] + weights.magnitude * terms["magnitude"]
+    return a, reg, {k_: float(v.detach()) for k_, v in terms.items()}
+
+
+def hover_action(agent: str, action_scale=None) -> np.ndarray:
+    """Normalised hover action of ``agent`` (float32, (act_dim,)): the env's
+    ``ActionScale.hover_action`` (f = nominal m g mapped onto [-1, 1], moments / tau zero).
+    ``action_scale`` defaults to the nominal ``ActionScale()``."""
+    from ..envs.actions import ActionScale
+
+    scale = ActionScale() if action_scale is None else action_scale
+    return np.asarray(scale.hover_action(agent), dtype=np.float32)
+
+
+def hover_action_from_env(env) -> dict:
+    """{agent: hover action} of a QuadVecEnv, from its ``action_scale``."""
+    return {a: hover_action(a, env.action_scale) for a in env.agents}

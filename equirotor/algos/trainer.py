@@ -1,0 +1,435 @@
+"""Training loop: collection from the batched env, evaluation curve, checkpoints, resume, many seeds.
+
+    run_dir = train(make_config("mod-emlp", algo="td3", seed=0, total_steps=300_000))
+    run_dir = resume("runs/mod-emlp-td3-s0-...", total_steps=600_000)
+    run_dirs = train_seeds(config, seeds=range(10))
+
+Run directory (``--out``, default ``runs/<framework>-<net>-<algo>-s<seed>-<YYYYmmdd-HHMMSS>``):
+    config.json          the full TrainConfig, the ProblemSpec, the env config, package versions
+    eval.csv             SPEC-8 evaluation curve (columns curves.EVAL_CSV_COLUMNS), one row per
+                         evaluation, appended and flushed row by row; deterministic (no wall times)
+    timing.csv           step, wall_s, steps_per_s, benchmark (wall-clock figures, not reproducible)
+    tb/                  TensorBoard events (eval/*, train/*, loss/*)
+    checkpoint.pt        everything needed to resume, torch.load(weights_only=True)-loadable
+    actor_<agent>.pt     actor state_dict of each agent (latest), + actor_<agent>.json: how to rebuild
+                         it (nets build_spec), obs / act layouts, ActionScale, ObsScale, env step
+
+Env steps are vehicle-steps: one ``env.step`` of N vehicles is N env steps. Per vector step:
+``act(explore=True)`` -> ``env.step`` -> ``record`` (next_obs = info["final_obs"]) -> ``update``.
+
+Resume, bit-exact on CPU (the design choice): training is cut into *segments* of
+``checkpoint_every`` env steps (default N x the env's 4000-step time limit). At the start of
+segment k the training env is reset with a seed derived from (seed, k) only; on the last step of a
+segment every vehicle's transition is marked truncated (a time-limit cut: targets still bootstrap)
+and a checkpoint is written. So the env's state at a checkpoint is a function of (seed, k), and
+nothing of the simulator needs saving; the checkpoint holds the algorithm (networks, targets,
+optimisers, replay buffer, update credit, counters, its torch and numpy generators), the trainer's
+counters and the global torch RNG. A run that is interrupted (or ends between two boundaries)
+resumes from its last boundary checkpoint: eval.csv rows after it are dropped and recomputed (the
+same values), TensorBoard purges the steps after it. Schedules depend on env steps and the config's
+``schedule_steps`` only, never on ``total_steps``, so ``resume(run, total_steps=T)`` equals a run
+launched with T.
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .base import ProblemSpec, build_algorithm
+from .config import ConfigError, TrainConfig, config_from_dict
+
+__all__ = ["Trainer", "TrainResult", "train", "resume", "train_seeds", "parse_seeds", "env_config_from",
+           "segment_seed", "load_checkpoint", "default_run_dir", "CHECKPOINT", "EVAL_CSV"]
+
+CHECKPOINT = "checkpoint.pt"
+EVAL_CSV = "eval.csv"
+TIMING_CSV = "timing.csv"
+CONFIG_JSON = "config.json"
+CHECKPOINT_VERSION = 1
+
+
+def env_config_from(config: TrainConfig):
+    """EnvConfig with ``config.env`` overrides applied (nested dataclass fields from dicts)."""
+    from ..envs.config import EnvConfig
+
+    base = EnvConfig()
+    names = {f.name: f for f in dataclasses.fields(EnvConfig)}
+    changes = {}
+    for k, v in config.env.items():
+        if k not in names:
+            raise ConfigError(f"unknown field env.{k}; EnvConfig fields are {sorted(names)}")
+        cur = getattr(base, k)
+        if isinstance(v, dict) and dataclasses.is_dataclass(cur):
+            try:
+                v = dataclasses.replace(cur, **v)
+            except TypeError as e:
+                raise ConfigError(f"env.{k}: {e}") from None
+        changes[k] = v
+    try:
+        return base.replace(**changes) if changes else base
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"env overrides {config.env}: {e}") from None
+
+
+def segment_seed(seed: int, segment: int) -> int:
+    """Reset seed of the training env at the start of segment ``segment``: a function of both only."""
+    return int(np.random.SeedSequence([int(seed), int(segment), 0x5E6]).generate_state(1, np.uint32)[0])
+
+
+def default_run_dir(config: TrainConfig, root: str | os.PathLike = "runs") -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return Path(root) / f"{config.run_name}-{stamp}"
+
+
+def _atomic_torch_save(obj, path: Path) -> None:
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def _atomic_text(text: str, path: Path) -> None:
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(run_dir) -> dict:
+    path = Path(run_dir) / CHECKPOINT
+    if not path.exists():
+        raise FileNotFoundError(f"no {CHECKPOINT} in {run_dir}; is it a training run directory?")
+    return torch.load(path, weights_only=True, map_location="cpu")
+
+
+@dataclass
+class TrainResult:
+    run_dir: Path
+    env_steps: int
+    last_benchmark: float
+    best_benchmark: float
+    wall_s: float
+
+
+class _CsvLog:
+    """Append-only CSV with a fixed header, flushed row by row."""
+
+    def __init__(self, path: Path, columns, keep_rows: int):
+        self.path, self.columns = path, list(columns)
+        rows = []
+        if keep_rows > 0:
+            if not path.exists():
+                raise FileNotFoundError(f"{path} is missing; cannot resume the run's curve")
+            with path.open(newline="") as fh:
+                rows = list(csv.DictReader(fh))[:keep_rows]
+            if len(rows) < keep_rows:
+                raise ValueError(f"{path} has {len(rows)} rows, the checkpoint expects at least {keep_rows}")
+        self.fh = path.open("w", newline="")
+        self.w = csv.DictWriter(self.fh, fieldnames=self.columns, lineterminator="\n")
+        self.w.writeheader()
+        for r in rows:
+            self.w.writerow({k: r.get(k, "") for k in self.columns})
+        self.fh.flush()
+        self.count = len(rows)
+        self.last_step = int(rows[-1]["step"]) if rows else None
+
+    def write(self, row: dict) -> None:
+        self.w.writerow(row)
+        self.fh.flush()
+        self.count += 1
+        self.last_step = int(row["step"])
+
+    def close(self) -> None:
+        self.fh.close()
+
+
+class Trainer:
+    """One training run (see the module docstring). ``Trainer(config, run_dir).run()``."""
+
+    def __init__(self, config: TrainConfig, run_dir, progress: bool = True, resume: bool = False):
+        from ..envs.vec_env import QuadVecEnv
+        from ..evaluation.curves import make_eval_env
+
+        self.config = config.validate()
+        self.run_dir = Path(run_dir)
+        self.progress = progress
+        torch.set_num_threads(config.torch_threads)
+        self.env_config = env_config_from(config)
+        self.env = QuadVecEnv(config.framework, config.num_envs, trajectory=config.trajectory, mode="train",
+                              config=self.env_config, seed=segment_seed(config.seed, 0))
+        self.eval_env = make_eval_env(config.framework, config.eval_episodes, config.trajectory, self.env_config,
+                                      seed=config.eval_seed)
+        self.problem = ProblemSpec.from_env(self.env)
+        self.segment_steps = config.checkpoint_every or config.num_envs * self.env_config.max_steps_train
+        if self.segment_steps % config.num_envs:
+            raise ConfigError(f"checkpoint_every must be a multiple of num_envs = {config.num_envs}, got {self.segment_steps}")
+        torch.manual_seed(config.seed)
+        self.algo = build_algorithm(config.algo, self.problem, config, config.seed, device=config.device)
+        self.env_steps = 0
+        self.next_eval = 0
+        self.wall_offset = 0.0
+        self.last_benchmark = float("nan")
+        self.best_benchmark = float("nan")
+        self._resumed = resume
+        self._keep_rows = (0, 0)
+        if resume:
+            self._load(load_checkpoint(self.run_dir))
+
+    # ---- files ---------------------------------------------------------------------------------
+    def _write_config(self) -> None:
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        env_cfg = {f.name: repr(getattr(self.env_config, f.name)) for f in dataclasses.fields(self.env_config)}
+        meta = {
+            "config": self.config.to_dict(), "problem": self.problem.to_json(), "env_config": env_cfg,
+            "segment_steps": self.segment_steps,
+            "versions": {"python": sys.version.split()[0], "torch": torch.__version__, "numpy": np.__version__},
+        }
+        _atomic_text(json.dumps(meta, indent=2, sort_keys=True), self.run_dir / CONFIG_JSON)
+
+    def _checkpoint(self) -> None:
+        state = {
+            "version": CHECKPOINT_VERSION,
+            "config": self.config.to_dict(),
+            "env_steps": int(self.env_steps),
+            "next_eval": int(self.next_eval),
+            "wall_s": float(self.wall_offset + time.perf_counter() - self._t0),
+            "last_benchmark": float(self.last_benchmark),
+            "best_benchmark": float(self.best_benchmark),
+            "eval_rows": int(self._evals.count), "timing_rows": int(self._timing.count),
+            "torch_global_rng": torch.get_rng_state(),
+            "algo": self.algo.state_dict(),
+        }
+        _atomic_torch_save(state, self.run_dir / CHECKPOINT)
+        self._write_actors()
+
+    def _write_actors(self) -> None:
+        from ..envs.layout import act_layout, obs_layout
+
+        states, specs = self.algo.actor_state(), self.algo.actor_spec()
+        for a in self.problem.agents:
+            _atomic_torch_save(states[a], self.run_dir / f"actor_{a}.pt")
+            side = {
+                **specs[a], "env_steps": int(self.env_steps), "benchmark": self.last_benchmark,
+                "trajectory": self.config.trajectory,
+                "obs_layout": obs_layout(a).describe(), "act_layout": act_layout(a).describe(),
+                "action_scale": self.env.action_scale.as_dict(),
+                "obs_scale": dataclasses.asdict(self.env_config.obs_scale),
+                "alpha": self.env_config.alpha, "beta": self.env_config.beta, "dt": self.env_config.dt,
+                "hover_action": self.problem.hover_action[a].tolist(),
+            }
+            _atomic_text(json.dumps(side, indent=2, default=float), self.run_dir / f"actor_{a}.json")
+
+    def _load(self, ck: dict) -> None:
+        if ck.get("version") != CHECKPOINT_VERSION:
+            raise ValueError(f"checkpoint version {ck.get('version')} is not supported (expected {CHECKPOINT_VERSION})")
+        self.algo.load_state_dict(ck["algo"])
+        self.env_steps = int(ck["env_steps"])
+        self.next_eval = int(ck["next_eval"])
+        self.wall_offset = float(ck["wall_s"])
+        self.last_benchmark = float(ck["last_benchmark"])
+        self.best_benchmark = float(ck["best_benchmark"])
+        self._keep_rows = (int(ck["eval_rows"]), int(ck["timing_rows"]))
+        torch.set_rng_state(ck["torch_global_rng"])
+        if self.env_steps % self.segment_steps:
+            raise ValueError(f"checkpoint at env step {self.env_steps} is not on a segment boundary "
+                             f"(segment = {self.segment_steps} env steps)")
+
+    # ---- evaluation ----------------------------------------------------------------------------
+    def evaluate(self):
+        from ..evaluation.curves import evaluate_benchmark
+
+        return evaluate_benchmark(lambda o: self.algo.act(o, explore=False), self.eval_env,
+                                  steps=self.config.eval_steps, seed=self.config.eval_seed)
+
+    # ---- main loop -----------------------------------------------------------------------------
+    def run(self, stop_at: int | None = None, target_benchmark: float | None = None) -> TrainResult:
+        """Train to ``config.total_steps`` env steps. ``stop_at``: stop early after that many env steps
+        without a final checkpoint (what an interruption looks like; used by the resume tests).
+        ``target_benchmark``: stop after the first evaluation reaching it (time-to-policy benchmark)."""
+        from torch.utils.tensorboard import SummaryWriter
+        from tqdm.auto import tqdm
+
+        from ..evaluation.curves import EVAL_CSV_COLUMNS
+
+        cfg, env, algo, N = self.config, self.env, self.algo, self.config.num_envs
+        self._write_config()
+        self._t0 = time.perf_counter()
+        self._evals = evals = _CsvLog(self.run_dir / EVAL_CSV, EVAL_CSV_COLUMNS, self._keep_rows[0])
+        self._timing = timing = _CsvLog(self.run_dir / TIMING_CSV, ("step", "wall_s", "steps_per_s", "benchmark"),
+                                        self._keep_rows[1])
+        writer = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.env_steps if self._resumed else None)
+        bar = tqdm(total=cfg.total_steps, initial=self.env_steps, unit="step", unit_scale=True, dynamic_ncols=True,
+                   disable=not self.progress, mininterval=0.5, desc=cfg.run_name)
+        ep_ret = {a: np.zeros(N) for a in self.problem.agents}
+        ep_len = np.zeros(N, dtype=np.int64)
+        done_ret = {a: [] for a in self.problem.agents}
+        done_len: list = []
+        logs: dict = {}
+        next_log = (self.env_steps // cfg.log_every + 1) * cfg.log_every
+        t_rate, s_rate = time.perf_counter(), self.env_steps
+        if self.env_steps == 0:
+            self._checkpoint()  # a run interrupted before its first boundary resumes from here
+        obs = None
+
+        def maybe_eval(force: bool = False) -> None:
+            if not (force or self.env_steps >= self.next_eval):
+                return
+            res = self.evaluate()
+            self.last_benchmark = res.benchmark
+            if not self.best_benchmark >= res.benchmark:  # also replaces the initial nan
+                self.best_benchmark = res.benchmark
+            evals.write(res.csv_row(self.env_steps))
+            wall = self.wall_offset + time.perf_counter() - self._t0
+            timing.write({"step": self.env_steps, "wall_s": f"{wall:.3f}",
+                          "steps_per_s": f"{self.env_steps / max(wall, 1e-9):.1f}",
+                          "benchmark": f"{res.benchmark:.6f}"})
+            writer.add_scalar("eval/benchmark", res.benchmark, self.env_steps)
+            writer.add_scalar("eval/crash_rate", res.crash_rate, self.env_steps)
+            writer.add_scalar("eval/return_mean", float(np.mean(res.returns)), self.env_steps)
+            bar.set_postfix(bench=f"{res.benchmark:.3f}", refresh=False)
+            while self.next_eval <= self.env_steps:
+                self.next_eval += cfg.eval_every
+
+        try:
+            if self.env_steps == 0:
+                maybe_eval()      # the untrained policy: the curve's first point
+                self._checkpoint()  # a run interrupted before its first boundary resumes from here
+            while self.env_steps < cfg.total_steps:
+                if self.env_steps % self.segment_steps == 0:
+                    obs, _ = env.reset(seed=segment_seed(cfg.seed, self.env_steps // self.segment_steps))
+                    ep_ret = {a: np.zeros(N) for a in self.problem.agents}
+                    ep_len[:] = 0
+                actions = algo.act(obs, explore=True)
+                next_obs, rewards, terminated, truncated, info = env.step(actions)
+                seg_end = (self.env_steps + N) % self.segment_steps == 0
+                if seg_end:
+                    truncated = np.ones(N, dtype=bool)
+                algo.record(obs, actions, rewards, info["final_obs"], terminated, truncated)
+                self.env_steps += N
+                step_logs = algo.update(self.env_steps)
+                if step_logs:
+                    logs = step_logs
+                obs = next_obs
+                # episode statistics (TensorBoard only)
+                ep_len += 1
+                for a in self.problem.agents:
+                    ep_ret[a] += rewards[a]
+                ended = terminated | truncated
+                if ended.any():
+                    for a in self.problem.agents:
+                        done_ret[a].extend(ep_ret[a][ended].tolist())
+                        ep_ret[a][ended] = 0.0
+                    done_len.extend(ep_len[ended].tolist())
+                    ep_len[ended] = 0
+                bar.update(N)
+                if self.env_steps >= next_log:
+                    now = time.perf_counter()
+                    writer.add_scalar("train/steps_per_s", (self.env_steps - s_rate) / max(now - t_rate, 1e-9),
+                                      self.env_steps)
+                    t_rate, s_rate = now, self.env_steps
+                    for k, v in logs.items():
+                        writer.add_scalar(f"train/{k}", v, self.env_steps)
+                    if done_len:
+                        for a in self.problem.agents:
+                            writer.add_scalar(f"train/episode_reward/{a}", float(np.mean(done_ret[a])), self.env_steps)
+                            done_ret[a] = []
+                        writer.add_scalar("train/episode_length", float(np.mean(done_len)), self.env_steps)
+                        done_len = []
+                    next_log += cfg.log_every
+                # scheduled evaluation before the checkpoint: a checkpoint at step s holds every row <= s
+                maybe_eval()
+                if seg_end:
+                    self._checkpoint()
+                if stop_at is not None and self.env_steps >= stop_at:
+                    break
+                if target_benchmark is not None and evals.last_step == self.env_steps \
+                        and self.last_benchmark >= target_benchmark:
+                    break
+            if self.env_steps >= cfg.total_steps and evals.last_step != self.env_steps:
+                # the curve ends with the final policy; written after the last checkpoint, so a
+                # resumed longer run (which has no row here) drops it
+                maybe_eval(force=True)
+            self._write_actors()
+        finally:
+            bar.close()
+            writer.close()
+            evals.close()
+            timing.close()
+        return TrainResult(self.run_dir, self.env_steps, self.last_benchmark, self.best_benchmark,
+                           self.wall_offset + time.perf_counter() - self._t0)
+
+
+def train(config: TrainConfig, out=None, progress: bool = True, stop_at: int | None = None) -> TrainResult:
+    """Start a new run in ``out`` (default :func:`default_run_dir`); refuses a directory that
+    already holds a checkpoint (use :func:`resume`)."""
+    run_dir = Path(out) if out is not None else default_run_dir(config)
+    if (run_dir / CHECKPOINT).exists():
+        raise FileExistsError(f"{run_dir} already holds a training run; use --resume {run_dir} to continue it")
+    return Trainer(config, run_dir, progress=progress).run(stop_at=stop_at)
+
+
+def resume(run_dir, total_steps: int | None = None, progress: bool = True, stop_at: int | None = None) -> TrainResult:
+    """Continue the run in ``run_dir`` from its last checkpoint to ``total_steps`` (default: the
+    run's own total)."""
+    ck = load_checkpoint(run_dir)
+    d = dict(ck["config"])
+    if total_steps is not None:
+        d["total_steps"] = int(total_steps)
+    config = config_from_dict(d)
+    return Trainer(config, run_dir, progress=progress, resume=True).run(stop_at=stop_at)
+
+
+def parse_seeds(text: str) -> list:
+    """"0-9" -> [0..9]; "0,3,5" -> [0, 3, 5]; "2" -> [2]; mixtures "0-2,7"."""
+    seeds = []
+    for part in str(text).split(","):
+        part = part.strip()
+        if not part:
+            continue
+        try:
+            if "-" in part:
+                lo, hi = (int(x) for x in part.split("-", 1))
+                if hi < lo:
+                    raise ValueError
+                seeds += list(range(lo, hi + 1))
+            else:
+                seeds.append(int(part))
+        except ValueError:
+            raise ValueError(f"--seeds must look like 0-9, 0,3,5 or 4 (non-negative ints), got {text!r}") from None
+    if not seeds or min(seeds) < 0 or len(set(seeds)) != len(seeds):
+        raise ValueError(f"--seeds must name distinct non-negative seeds, got {text!r}")
+    return seeds
+
+
+def _train_child(args) -> tuple:
+    config_dict, out = args
+    torch.set_num_threads(1)
+    res = train(config_from_dict(config_dict), out=out, progress=False)
+    return str(res.run_dir), res.env_steps, res.last_benchmark, res.wall_s
+
+
+def train_seeds(config: TrainConfig, seeds, out_root=None, processes: int | None = None) -> list:
+    """Train one run per seed, ``processes`` at a time (default: one per CPU core), each in its own
+    spawned process and run directory ``<out_root>/<run name>`` (default out_root runs/<name>-<time>/).
+    Returns [(run_dir, env_steps, last_benchmark, wall_s)] in seed order."""
+    import multiprocessing as mp
+
+    seeds = list(seeds)
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    root = Path(out_root) if out_root is not None else Path("runs") / f"{config.replace(seed=0).run_name[:-3]}-seeds-{stamp}"
+    jobs = []
+    for s in seeds:
+        c = config.replace(seed=int(s))
+        jobs.append((c.to_dict(), str(root / c.run_name)))
+    procs = processes or min(len(jobs), os.cpu_count() or 1)
+    if procs <= 1:
+        return [_train_child(j) for j in jobs]
+    with mp.get_context("spawn").Pool(procs) as pool:
+        return pool.map(_train_child, jobs, chunksize=1)

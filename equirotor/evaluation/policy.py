@@ -1,0 +1,156 @@
+"""Trained policies as controllers: fly a run's actors through the same flight tests as the
+geometric controller.
+
+    ctrl = PolicyController.from_run(run_dir)          # actor_<agent>.pt + actor_<agent>.json
+    log = fly(ctrl, "figure8")                         # equirotor.evaluation.fly
+    rows = compare_with_geometric(run_dir, "figure8")  # {name: flight metrics}
+
+Per control step ``ctrl(state, ref, dt)`` reproduces exactly what the training env does:
+    1. leaky integrals (SPEC 3) advanced once with the physical errors of (state, ref) -- except on
+       the first call after ``reset``, where they are zero, as in the env's first observation;
+    2. observations by the env's pure ``observe`` function (same normalisation constants);
+    3. the deterministic actors (TD3 actor / mean of a stochastic actor);
+    4. normalised actions -> commanded (f, M) by the env's :class:`ActionScale` (the modular tau ->
+       (M1, M2) conversion included).
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..dynamics.state import QuadState
+from ..envs.actions import ActionScale
+from ..envs.integrals import leaky_coefficients
+from ..envs.observe import normalised_errors, observe_from
+from ..envs.scales import ObsScale
+from ..tasks.base import Reference
+
+__all__ = ["PolicyController", "load_actors", "fly_policy", "compare_with_geometric"]
+
+_FRAMEWORK_AGENTS = {"mono": ("mono",), "mod": ("trans", "yaw")}
+
+
+def load_actors(run_dir) -> tuple[dict, dict]:
+    """({agent: actor module in eval mode}, {agent: sidecar dict}) from a run directory (or any folder
+    holding actor_<agent>.pt / actor_<agent>.json)."""
+    from ..nets import build_from_spec
+
+    run_dir = Path(run_dir)
+    sidecars = sorted(run_dir.glob("actor_*.json"))
+    if not sidecars:
+        raise FileNotFoundError(f"no actor_<agent>.json in {run_dir}; is it a training run directory?")
+    actors, meta = {}, {}
+    for p in sidecars:
+        side = json.loads(p.read_text())
+        agent = side["build_spec"]["agent"]
+        net = build_from_spec(side["build_spec"])
+        pt = run_dir / f"actor_{agent}.pt"
+        if not pt.exists():
+            raise FileNotFoundError(f"{pt} is missing (its sidecar {p.name} exists)")
+        net.load_state_dict(torch.load(pt, weights_only=True, map_location="cpu"))
+        net.eval()
+        net.requires_grad_(False)
+        actors[agent], meta[agent] = net, side
+    frameworks = {m["build_spec"]["framework"] for m in meta.values()}
+    if len(frameworks) != 1:
+        raise ValueError(f"actors in {run_dir} mix frameworks {sorted(frameworks)}")
+    fw = frameworks.pop()
+    if tuple(sorted(actors)) != tuple(sorted(_FRAMEWORK_AGENTS[fw])):
+        raise ValueError(f"{run_dir} holds actors {sorted(actors)}; framework {fw!r} needs {_FRAMEWORK_AGENTS[fw]}")
+    return actors, meta
+
+
+class PolicyController:
+    """A trained policy with the controller interface ``(state, ref, dt) -> (f (N,), M (N, 3))``.
+
+    Args:
+        actors: {agent: module}; deterministic actors return actions, stochastic ones are run with
+            their mean (``sample(obs, deterministic=True)``).
+        framework: "mono" or "mod".
+        action_scale: the env's :class:`ActionScale` used in training.
+        obs_scale: the env's :class:`ObsScale` used in training.
+        alpha, beta: leak rates of the integrals [1/s] used in training.
+        name: label in flight logs / tables.
+    """
+
+    def __init__(self, actors: dict, framework: str, action_scale: ActionScale = ActionScale(),
+                 obs_scale: ObsScale = ObsScale(), alpha: float = 0.01, beta: float = 0.05, name: str = "policy"):
+        if framework not in _FRAMEWORK_AGENTS:
+            raise ValueError(f"framework must be one of {sorted(_FRAMEWORK_AGENTS)}, got {framework!r}")
+        missing = [a for a in _FRAMEWORK_AGENTS[framework] if a not in actors]
+        if missing:
+            raise ValueError(f"actors lacks agents {missing} of framework {framework!r}")
+        self.actors, self.framework, self.name = dict(actors), framework, name
+        self.agents = _FRAMEWORK_AGENTS[framework]
+        self.action_scale, self.obs_scale = action_scale, obs_scale
+        self.alpha, self.beta = float(alpha), float(beta)
+        self._eIx = self._eIb1 = None
+        self._started = False
+
+    @classmethod
+    def from_run(cls, run_dir, name: str | None = None) -> "PolicyController":
+        actors, meta = load_actors(run_dir)
+        m = next(iter(meta.values()))
+        fw = m["build_spec"]["framework"]
+        scale = ActionScale(**{k: v for k, v in m["action_scale"].items() if k != "units"})
+        obs_scale = ObsScale(**m["obs_scale"])
+        label = name or f"{fw}-{m['build_spec']['family']} {m.get('algo', '')}".strip()
+        return cls(actors, fw, scale, obs_scale, m["alpha"], m["beta"], name=label)
+
+    def reset(self, n: int, rng: np.random.Generator | None = None) -> None:
+        self._eIx = np.zeros((int(n), 3))
+        self._eIb1 = np.zeros(int(n))
+        self._started = False
+
+    @torch.no_grad()
+    def actions(self, obs: dict) -> dict:
+        out = {}
+        for a in self.agents:
+            o = torch.as_tensor(obs[a])
+            net = self.actors[a]
+            act = net.sample(o, deterministic=True)[0] if hasattr(net, "sample") else net(o)
+            out[a] = act.numpy().astype(np.float64)
+        return out
+
+    def observe(self, state: QuadState, ref: Reference, dt: float) -> dict:
+        """Advance the integrals (not on the first call after reset) and return the observations."""
+        n = state.n
+        if self._eIx is None or self._eIx.shape[0] != n:
+            self.reset(n)
+        ne = normalised_errors(state, ref, self._eIx, self._eIb1, self.obs_scale)
+        if self._started:
+            dx, gx = leaky_coefficients(self.alpha, dt)
+            db, gb = leaky_coefficients(self.beta, dt)
+            self._eIx = dx * self._eIx + gx * ne.raw.ex
+            self._eIb1 = db * self._eIb1 + gb * ne.raw.eb1
+            ne = normalised_errors(state, ref, self._eIx, self._eIb1, self.obs_scale)
+        self._started = True
+        return observe_from(ne, self.framework)
+
+    def __call__(self, state: QuadState, ref: Reference, dt: float):
+        act = self.actions(self.observe(state, ref, dt))
+        if self.framework == "mono":
+            return self.action_scale.mono_wrench(act["mono"])
+        return self.action_scale.modular_wrench(act["trans"], act["yaw"], state.R, state.Omega)
+
+
+def fly_policy(run_dir, trajectory="figure8", **fly_kwargs):
+    """Fly the run's policy on ``trajectory`` (keyword arguments go to :func:`equirotor.evaluation.fly`)."""
+    from .flight import fly
+
+    return fly(PolicyController.from_run(run_dir), trajectory, **fly_kwargs)
+
+
+def compare_with_geometric(run_dir, trajectory="figure8", **fly_kwargs) -> dict:
+    """{name: SPEC-8 flight metrics} of the run's policy and the geometric controller on the same
+    flight test (rows for :func:`equirotor.evaluation.format_metrics_table`)."""
+    from .flight import fly
+    from .metrics import flight_metrics
+
+    ctrl = PolicyController.from_run(run_dir)
+    rows = {"geometric": flight_metrics(fly("geometric", trajectory, **fly_kwargs))}
+    rows[ctrl.name] = flight_metrics(fly(ctrl, trajectory, **fly_kwargs))
+    return rows
