@@ -7,9 +7,11 @@
    Reported: wall-clock and process-CPU rates (the CPU-time rate is what the process would get on an
    idle core; on a shared machine the wall rate is lower) and the ratio to TD3 mod-mlp.
 2. Time-to-policy: wall time and env steps until an evaluation (SPEC 8, 10 episodes) reaches a
-   benchmark of 0.9 on stabilise, with the tuned defaults (``equirotor.algos.config.DEMO``):
+   benchmark of 0.9 on stabilise (TD3, the TrainConfig defaults = SPEC 7; ``--quick`` adds the QUICK
+   deviation tau = 0.05 of ``equirotor.algos.config``):
        python bench/bench_train.py time-to-policy [--presets mod-emlp mono-mlp] [--max-steps 300000]
-       [--set key=value ...]
+       [--quick] [--target 0.9] [--set key=value ...]
+   Also printed: the best benchmark reached and when, if the target was not.
 
 Evaluation is excluded from the throughput figures (it runs every 2000 steps in training and costs
 ~1000 batched env steps of 10 vehicles).
@@ -29,7 +31,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from equirotor.algos.base import ProblemSpec, algorithm_names, build_algorithm  # noqa: E402
-from equirotor.algos.config import DEMO, make_config  # noqa: E402
+from equirotor.algos.config import QUICK, make_config  # noqa: E402
 from equirotor.algos.trainer import Trainer, segment_seed  # noqa: E402
 from equirotor.envs.vec_env import QuadVecEnv  # noqa: E402
 
@@ -77,22 +79,24 @@ def cmd_throughput(args):
 
 
 def cmd_time_to_policy(args):
-    print(f"time to benchmark >= {args.target} (stabilise, 10 eval episodes), tuned defaults {DEMO['overrides']}")
-    print(f"{'preset':10s} {'reached':>7s} {'env steps':>10s} {'wall s':>8s} {'cpu s':>8s} {'benchmark':>9s}")
+    extra = list(QUICK) if args.quick else []
+    print(f"time to benchmark >= {args.target} (TD3, stabilise, 10 eval episodes every 2000 steps), "
+          f"overrides {extra + list(args.set)}")
+    print(f"{'preset':10s} {'reached':>7s} {'env steps':>10s} {'wall s':>8s} {'cpu s':>8s} {'benchmark':>9s}"
+          f" {'best':>6s} {'at step':>8s}")
     for preset in args.presets:
-        overrides = [o for o in DEMO["overrides"] if not o.startswith("total_steps=")]
-        cfg = make_config(preset, algo="td3", seed=args.seed, total_steps=args.max_steps,
-                          overrides=overrides + list(args.set))
+        cfg = make_config(preset, algo="td3", seed=args.seed, total_steps=args.max_steps, overrides=extra + list(args.set))
         with tempfile.TemporaryDirectory() as d:
             c0 = time.process_time()
             t = Trainer(cfg, Path(d) / "run", progress=False)
-            res = t.run(target_benchmark=args.target)
+            t.run(target_benchmark=args.target)
             cpu = time.process_time() - c0
             rows = list(csv.DictReader((Path(d) / "run" / "timing.csv").open()))
         hit = [r for r in rows if float(r["benchmark"]) >= args.target]
         r = hit[0] if hit else rows[-1]
+        top = max(rows, key=lambda q: float(q["benchmark"]))
         print(f"{preset:10s} {'yes' if hit else 'no':>7s} {int(r['step']):10d} {float(r['wall_s']):8.1f} {cpu:8.1f} "
-              f"{float(r['benchmark']):9.3f}", flush=True)
+              f"{float(r['benchmark']):9.3f} {float(top['benchmark']):6.3f} {int(top['step']):8d}", flush=True)
     print(f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
 
 
@@ -112,6 +116,7 @@ def main(argv=None):
     q.add_argument("--target", type=float, default=0.9)
     q.add_argument("--max-steps", type=int, default=300_000)
     q.add_argument("--seed", type=int, default=0)
+    q.add_argument("--quick", action="store_true", help="add the QUICK overrides (td3.tau=0.05)")
     q.add_argument("--set", action="append", default=[])
     q.set_defaults(func=cmd_time_to_policy)
     args = p.parse_args(argv)

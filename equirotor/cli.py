@@ -174,8 +174,11 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
                    help="continue a run from its last checkpoint (to --steps if given)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field, e.g. --set td3.policy_delay=2 --set batch_size=128")
+    p.add_argument("--quick", action="store_true",
+                   help="quick-training deviation from SPEC 7: TD3 target rate tau 0.05 instead of 0.005 "
+                   "(equirotor.algos.config.QUICK; ~10x fewer steps to a good policy)")
     p.add_argument("--demo", action="store_true",
-                   help="the README's quick default: a short mod-emlp TD3 run, then --fly figure8")
+                   help="the README's first command: a short mod-emlp TD3 run with --quick, then --fly figure8")
     p.add_argument("--fly", nargs="?", const="figure8", default=None, metavar="TRAJECTORY",
                    help="after training, fly the policy and the geometric controller (default figure8)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -184,11 +187,12 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def _run_train(args) -> int:
-    from .algos.config import DEMO, make_config
+    from .algos.config import DEMO, QUICK, make_config
     from .algos.trainer import parse_seeds, resume, train, train_seeds
 
     if args.resume is not None:
-        given = [n for n in ("preset", "algo", "framework", "net", "ctde", "seed", "seeds", "num_envs", "out")
+        given = [n for n in ("preset", "algo", "framework", "net", "ctde", "seed", "seeds", "num_envs", "out",
+                             "quick", "demo")
                  if getattr(args, n) not in (None, False)] + (["--set"] if args.overrides else [])
         if given:
             raise ValueError(f"--resume continues a run with its own config; drop {given} (only --steps applies)")
@@ -201,7 +205,7 @@ def _run_train(args) -> int:
         fields = dict(algo=args.algo, framework=args.framework, net=args.net, ctde=args.ctde, seed=args.seed,
                       total_steps=args.steps, num_envs=args.num_envs)
         preset = args.preset
-        overrides = list(args.overrides)
+        overrides = (list(QUICK) if args.quick else []) + list(args.overrides)
         if args.demo:
             preset = preset or DEMO["preset"]
             overrides = list(DEMO["overrides"]) + overrides
@@ -225,11 +229,13 @@ def _run_train(args) -> int:
         print(f"{res.run_dir}: {res.env_steps} env steps in {res.wall_s:.0f} s, "
               f"benchmark {res.last_benchmark:.3f} (best {res.best_benchmark:.3f})")
         if args.fly:
+            from .algos.trainer import BEST_DIR
             from .evaluation import format_metrics_table
             from .evaluation.policy import compare_with_geometric
 
-            rows = compare_with_geometric(res.run_dir, args.fly)
-            print(f"flight test {args.fly}:")
+            best = Path(res.run_dir) / BEST_DIR
+            rows = compare_with_geometric(best, args.fly)
+            print(f"flight test {args.fly} (best policy, {best}):")
             print(format_metrics_table(rows, style="plain"))
     return 0
 

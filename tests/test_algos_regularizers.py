@@ -82,7 +82,7 @@ def test_each_regulariser_adds_lambda_times_its_term_to_the_actor_loss(fw, which
     losses = []
     for al in algos:
         al.torch_gen.set_state(gen_state)
-        losses.append({a: float(v) for a, v in al.actor_loss(batch)[0].items()})
+        losses.append({a: float(v.detach()) for a, v in al.actor_loss(batch)[0].items()})
     # hand computation of the term for each agent, with the same noise stream (drawn agent by agent)
     g = torch.Generator().set_state(gen_state)
     with torch.no_grad():

@@ -122,10 +122,12 @@ def test_target_smoothing_noise_is_clipped():
     assert torch.allclose(tau, torch.tensor([[0.5, 0.6, 0.8, 0.0]]))  # vec field radially, f per component
 
 
-def test_stacked_ctde_critics_equal_separate_ones(rng):
+@pytest.mark.parametrize("clip", [100.0, 1e-3])  # the second clips every step (per agent's critics)
+def test_stacked_ctde_critics_equal_separate_ones(rng, clip):
     """Stacking both agents' twin critics into one 4-member ensemble is the same model as two
     separate twin critics: same losses and gradient steps given the same parameters and batches."""
-    cfgs = [make_config(framework="mod", net="mlp", overrides=[f"td3.stack_critics={s}"], **SMALL) for s in (True, False)]
+    cfgs = [make_config(framework="mod", net="mlp", overrides=[f"td3.stack_critics={s}"], grad_clip=clip, **SMALL)
+            for s in (True, False)]
     stacked, split = (build_algorithm("td3", problem("mod"), c, seed=2) for c in cfgs)
     (net4, _), = stacked.critics
     with torch.no_grad():  # copy the stacked members into the separate critics

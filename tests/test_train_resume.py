@@ -73,6 +73,11 @@ def test_run_directory_contents(uninterrupted):
     side = json.loads(read(out / "actor_yaw.json"))
     assert side["build_spec"]["agent"] == "yaw" and side["build_spec"]["family"] == "mlp"
     assert side["obs_dim"] == 3 and side["act_dim"] == 1 and "action_scale" in side
+    # best/: the actors of the highest evaluation
+    best = json.loads(read(out / "best" / "actor_trans.json"))
+    top = max(rows, key=lambda r: float(r["benchmark"]))
+    assert best["benchmark"] == pytest.approx(float(top["benchmark"]), abs=1e-6)
+    assert best["env_steps"] == int(top["step"]) and (out / "best" / "actor_yaw.pt").is_file()
 
 
 @pytest.mark.parametrize("k", [800, 1000])  # on a segment boundary, and between two (resumes from 800)
@@ -85,9 +90,10 @@ def test_resume_reproduces_the_uninterrupted_run_bit_for_bit(tmp_path, uninterru
     assert read(out / "eval.csv") == read(full / "eval.csv")
     assert_same_state(load_checkpoint(out)["algo"], load_checkpoint(full)["algo"])
     for a in ("trans", "yaw"):
-        sa = torch.load(out / f"actor_{a}.pt", weights_only=True)
-        sb = torch.load(full / f"actor_{a}.pt", weights_only=True)
-        assert all(torch.equal(sa[n], sb[n]) for n in sa)
+        for f in (f"actor_{a}.pt", f"best/actor_{a}.pt"):
+            sa = torch.load(out / f, weights_only=True)
+            sb = torch.load(full / f, weights_only=True)
+            assert all(torch.equal(sa[n], sb[n]) for n in sa)
 
 
 def test_interrupted_run_resumes_from_its_last_checkpoint(tmp_path, uninterrupted):

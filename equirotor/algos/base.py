@@ -41,9 +41,9 @@ Conventions shared by all algorithms:
 from __future__ import annotations
 
 import abc
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from fractions import Fraction
-from typing import Any, ClassVar, Mapping
+from typing import ClassVar, Mapping
 
 import numpy as np
 import torch
@@ -84,7 +84,8 @@ class ProblemSpec:
         agents = tuple(self.agents)
         if agents != FRAMEWORK_AGENTS[self.framework]:
             raise ValueError(
-                f"ProblemSpec.agents for framework {self.framework!r} must be {FRAMEWORK_AGENTS[self.framework]}, got {agents}"
+                f"ProblemSpec.agents for framework {self.framework!r} must be "
+                f"{FRAMEWORK_AGENTS[self.framework]}, got {agents}"
             )
         object.__setattr__(self, "agents", agents)
         for name in ("obs_dims", "act_dims", "hover_action"):
@@ -96,7 +97,8 @@ class ProblemSpec:
             h = np.asarray(self.hover_action[a], dtype=np.float32).reshape(-1)
             if h.shape != (int(self.act_dims[a]),) or not np.all(np.abs(h) <= 1.0):
                 raise ValueError(
-                    f"ProblemSpec.hover_action[{a!r}] must have shape ({self.act_dims[a]},) with entries in [-1, 1], got {h}"
+                    f"ProblemSpec.hover_action[{a!r}] must have shape ({self.act_dims[a]},) "
+                    f"with entries in [-1, 1], got {h}"
                 )
             hov[a] = h
         object.__setattr__(self, "hover_action", hov)

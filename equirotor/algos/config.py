@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any, Optional
 
 __all__ = [
-    "ConfigError", "TD3Config", "SACConfig", "PPOConfig", "TrainConfig", "PRESETS", "DEMO", "make_config",
+    "ConfigError", "TD3Config", "SACConfig", "PPOConfig", "TrainConfig", "PRESETS", "DEMO", "QUICK", "make_config",
     "apply_overrides", "config_from_dict", "parse_value",
 ]
 
@@ -63,7 +63,8 @@ class TD3Config:
 
     def validate(self, p="td3"):
         _check_fraction(f"{p}.tau", self.tau, 0.0, 1.0, lo_open=True)
-        _need(isinstance(self.policy_delay, int) and self.policy_delay >= 1, f"{p}.policy_delay", "an int >= 1", self.policy_delay)
+        _need(isinstance(self.policy_delay, int) and self.policy_delay >= 1, f"{p}.policy_delay", "an int >= 1",
+              self.policy_delay)
         for n in ("expl_noise_start", "expl_noise_end", "target_noise", "target_noise_clip"):
             _check_fraction(f"{p}.{n}", getattr(self, n), 0.0, 2.0)
         _need(self.noise_decay_steps is None or (isinstance(self.noise_decay_steps, int) and self.noise_decay_steps >= 1),
@@ -168,7 +169,8 @@ class TrainConfig:
         reg_spatial (lambda_S) with observation noise std reg_spatial_std, reg_magnitude (lambda_M).
     Evaluation / logging (SPEC section 8):
         eval_every env steps; eval_episodes run as one batched eval env for eval_steps steps
-        (None = the env's evaluation length, 1000 steps = 5 s; shorter only for quick tests); eval_seed: seed of the eval env (same initial states at every evaluation).
+        (None = the env's evaluation length, 1000 steps = 5 s; shorter only for quick tests);
+        eval_seed: seed of the eval env (same initial states at every evaluation).
         checkpoint_every: env steps between checkpoints = segment length; all vehicles' episodes are
             cut (as truncations) at segment boundaries so that the env state at a checkpoint is
             a function of (seed, segment) only (trainer.py). None = num_envs x the env's training
@@ -248,7 +250,8 @@ class TrainConfig:
                   name, "None or a tuple of ints >= 1 (e.g. 64,64)", v)
         ints_ge = {
             "seed": 0, "total_steps": 1, "num_envs": 1, "learning_starts": 0, "batch_size": 1, "buffer_size": 1,
-            "lr_restarts": 1, "schedule_steps": 1, "eval_every": 1, "eval_episodes": 1, "eval_seed": 0, "log_every": 1, "torch_threads": 1,
+            "lr_restarts": 1, "schedule_steps": 1, "eval_every": 1, "eval_episodes": 1, "eval_seed": 0,
+            "log_every": 1, "torch_threads": 1,
         }
         for name, lo in ints_ge.items():
             v = getattr(self, name)
@@ -305,11 +308,19 @@ class TrainConfig:
 
 _SUB = {"td3": TD3Config, "sac": SACConfig, "ppo": PPOConfig}
 
-# The README's quick default (``equirotor train --demo``): a short mod-emlp TD3 run tuned to reach a
-# good stabilising policy within a few CPU minutes (see bench/bench_train.py for the measurements).
+# Quick training (a documented deviation from SPEC 7, used by the demo, the learning test and the
+# time-to-policy benchmark): TD3's target networks follow 10x faster, tau = 0.05 instead of 0.005.
+# Measured (bench/bench_train.py): with tau = 0.005 the critics need ~100k gradient steps before the
+# values have propagated over the gamma = 0.99 horizon (target time constant policy_delay / tau = 600
+# gradient steps) and mod-mlp first reaches benchmark 0.9 after ~140k env steps; with tau = 0.05
+# mod-emlp passes 0.89 after ~16k env steps. Everything else keeps the SPEC values.
+QUICK = ("td3.tau=0.05",)
+
+# The README's first command (``equirotor train --demo``): a short mod-emlp TD3 run with QUICK,
+# then the figure-eight flight test beside the geometric controller.
 DEMO = {
     "preset": "mod-emlp",
-    "overrides": ("total_steps=100000", "num_envs=16", "updates_per_step=0.25"),
+    "overrides": QUICK + ("total_steps=20000",),
 }
 
 PRESETS = {

@@ -97,7 +97,8 @@ def regularized_actions(policy, obs: torch.Tensor, next_obs: torch.Tensor, hover
     else:
         terms["spatial"] = zero
     terms["magnitude"] = _sqnorm_mean(a - hover) if weights.magnitude else zero
-    reg = weights.temporal * terms["temporal"] + weights.spatial * terms["spatial"] + weights.magnitude * terms["magnitude"]
+    reg = (weights.temporal * terms["temporal"] + weights.spatial * terms["spatial"]
+           + weights.magnitude * terms["magnitude"])
     return a, reg, {k_: float(v.detach()) for k_, v in terms.items()}
 
 

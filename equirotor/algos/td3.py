@@ -128,8 +128,10 @@ class TD3(Algorithm):
         self.actor_target = {a: _frozen_copy(m) for a, m in self.actor.items()}
         self.critics = [(m.to(self.device), members) for m, members in critics]
         self.critic_targets = [_frozen_copy(m) for m, _ in self.critics]
-        # one optimiser per module; per-agent groups of ensemble members for the grad-norm clip
-        self.actor_opt = {a: _adamw(m.parameters(), c.actor_lr, c.weight_decay) for a, m in self.actor.items()}
+        # one AdamW over all actors (elementwise, same lr: identical to one per actor, one step call) and
+        # one per critic module; the grad-norm clip is per agent (actor) / per agent's members (critic)
+        self.actor_opt = _adamw([p for a in self.agents for p in self.actor[a].parameters()], c.actor_lr,
+                                c.weight_decay)
         self.critic_opt = [_adamw(m.parameters(), c.critic_lr, c.weight_decay) for m, _ in self.critics]
         self.hover = {a: torch.as_tensor(problem.hover_action[a], device=self.device) for a in self.agents}
         self.buffer = ReplayBuffer(self.agents, problem.obs_dims, problem.act_dims, c.buffer_size, self.device)
@@ -276,15 +278,14 @@ class TD3(Algorithm):
         alr = self.actor_lr(env_steps)
         losses, logs = self.actor_loss(batch)
         total = sum(losses.values())
-        for opt in self.actor_opt.values():
-            opt.zero_grad(set_to_none=True)
+        self.actor_opt.zero_grad(set_to_none=True)
         # gradients w.r.t. the actors only: the critics' .grad stay untouched (and are not computed)
         total.backward(inputs=self._all_actor_params)
         for a in self.agents:
-            set_lr(self.actor_opt[a], alr)
             torch.nn.utils.clip_grad_norm_(self._actor_params[a], self.grad_clip, foreach=True)
-            self.actor_opt[a].step()
             logs[f"actor_loss/{a}"] = float(losses[a].detach())
+        set_lr(self.actor_opt, alr)
+        self.actor_opt.step()
         self.actor_updates += 1
         logs["lr/actor"] = alr
         return logs
@@ -300,7 +301,7 @@ class TD3(Algorithm):
             "actor_target": {a: m.state_dict() for a, m in self.actor_target.items()},
             "critic": [m.state_dict() for m, _ in self.critics],
             "critic_target": [m.state_dict() for m in self.critic_targets],
-            "actor_opt": {a: o.state_dict() for a, o in self.actor_opt.items()},
+            "actor_opt": self.actor_opt.state_dict(),
             "critic_opt": [o.state_dict() for o in self.critic_opt],
             "buffer": self.buffer.state_dict(),
             "credit": self.credit.state_dict(),
@@ -316,7 +317,7 @@ class TD3(Algorithm):
         for a in self.agents:
             self.actor[a].load_state_dict(s["actor"][a])
             self.actor_target[a].load_state_dict(s["actor_target"][a])
-            self.actor_opt[a].load_state_dict(s["actor_opt"][a])
+        self.actor_opt.load_state_dict(s["actor_opt"])
         for (m, _), t, o, sm, st, so in zip(self.critics, self.critic_targets, self.critic_opt,
                                             s["critic"], s["critic_target"], s["critic_opt"]):
             m.load_state_dict(sm)
@@ -354,20 +355,22 @@ def _clip_member_groups(all_params: list, groups: list, max_norm: float) -> None
     Ensemble parameters are stacked along dim 0 (nets contract), so a member's gradient is the
     slice ``p.grad[m]``; clipping each group by its own norm equals clipping K separate critics.
     Falls back to one global clip when a parameter has no ensemble axis or only one group exists.
+    Groups are the consecutive twin pairs (0, 1), (2, 3), ... (how build_networks stacks them).
     """
     params = [p for p in all_params if p.grad is not None]
     if len(groups) == 1:
         torch.nn.utils.clip_grad_norm_(params, max_norm, foreach=True)
         return
     E = 2 * len(groups)
+    if [tuple(g) for g in groups] != [(2 * i, 2 * i + 1) for i in range(len(groups))]:
+        raise ValueError(f"critic member groups must be consecutive twin pairs, got {groups}")
     if not all(p.dim() >= 1 and p.shape[0] == E for p in params):
         torch.nn.utils.clip_grad_norm_(params, max_norm, foreach=True)
         return
-    sq = sum(p.grad.pow(2).reshape(E, -1).sum(1) for p in params)  # (E,)
-    scale = torch.ones(E, dtype=sq.dtype)
-    for g in groups:
-        idx = list(g)
-        norm = sq[idx].sum().sqrt()
-        scale[idx] = torch.clamp(max_norm / (norm + 1e-6), max=1.0)
-    for p in params:
-        p.grad.mul_(scale.view(E, *([1] * (p.dim() - 1))).to(p.grad.dtype))
+    sq = torch.cat([p.grad.reshape(E, -1) for p in params], dim=1).pow(2).sum(1)  # (E,) per member
+    norms = sq.view(len(groups), 2).sum(1).sqrt()                                   # per agent (twin pair)
+    scale = torch.clamp(max_norm / (norms + 1e-6), max=1.0)
+    if bool((scale < 1.0).any()):
+        s = scale.repeat_interleave(2).to(params[0].grad.dtype)
+        for p in params:
+            p.grad.mul_(s.view(E, *([1] * (p.dim() - 1))))

@@ -13,6 +13,8 @@ Run directory (``--out``, default ``runs/<framework>-<net>-<algo>-s<seed>-<YYYYm
     checkpoint.pt        everything needed to resume, torch.load(weights_only=True)-loadable
     actor_<agent>.pt     actor state_dict of each agent (latest), + actor_<agent>.json: how to rebuild
                          it (nets build_spec), obs / act layouts, ActionScale, ObsScale, env step
+    best/                the same actor files of the best evaluation so far (highest benchmark; the
+                         policy ``train --fly`` flies; ``fly --policy RUN_DIR/best`` and export read it too)
 
 Env steps are vehicle-steps: one ``env.step`` of N vehicles is N env steps. Per vector step:
 ``act(explore=True)`` -> ``env.step`` -> ``record`` (next_obs = info["final_obs"]) -> ``update``.
@@ -48,12 +50,13 @@ from .base import ProblemSpec, build_algorithm
 from .config import ConfigError, TrainConfig, config_from_dict
 
 __all__ = ["Trainer", "TrainResult", "train", "resume", "train_seeds", "parse_seeds", "env_config_from",
-           "segment_seed", "load_checkpoint", "default_run_dir", "CHECKPOINT", "EVAL_CSV"]
+           "segment_seed", "load_checkpoint", "default_run_dir", "CHECKPOINT", "EVAL_CSV", "BEST_DIR"]
 
 CHECKPOINT = "checkpoint.pt"
 EVAL_CSV = "eval.csv"
 TIMING_CSV = "timing.csv"
 CONFIG_JSON = "config.json"
+BEST_DIR = "best"
 CHECKPOINT_VERSION = 1
 
 
@@ -179,6 +182,7 @@ class Trainer:
         self.best_benchmark = float("nan")
         self._resumed = resume
         self._keep_rows = (0, 0)
+        self._best = None  # {"actors", "env_steps", "benchmark"} of the best evaluation
         if resume:
             self._load(load_checkpoint(self.run_dir))
 
@@ -203,20 +207,29 @@ class Trainer:
             "last_benchmark": float(self.last_benchmark),
             "best_benchmark": float(self.best_benchmark),
             "eval_rows": int(self._evals.count), "timing_rows": int(self._timing.count),
+            "best": self._best,
             "torch_global_rng": torch.get_rng_state(),
             "algo": self.algo.state_dict(),
         }
         _atomic_torch_save(state, self.run_dir / CHECKPOINT)
         self._write_actors()
 
-    def _write_actors(self) -> None:
+    def _write_actors(self, folder: Path | None = None, best: dict | None = None) -> None:
+        """actor_<agent>.pt + .json into ``folder`` (default: the run directory): the current actors, or
+        the ``best`` record {"actors": states, "env_steps", "benchmark"}."""
         from ..envs.layout import act_layout, obs_layout
 
-        states, specs = self.algo.actor_state(), self.algo.actor_spec()
+        folder = self.run_dir if folder is None else folder
+        folder.mkdir(parents=True, exist_ok=True)
+        specs = self.algo.actor_spec()
+        if best is None:
+            states, steps, bench = self.algo.actor_state(), self.env_steps, self.last_benchmark
+        else:
+            states, steps, bench = best["actors"], best["env_steps"], best["benchmark"]
         for a in self.problem.agents:
-            _atomic_torch_save(states[a], self.run_dir / f"actor_{a}.pt")
+            _atomic_torch_save(states[a], folder / f"actor_{a}.pt")
             side = {
-                **specs[a], "env_steps": int(self.env_steps), "benchmark": self.last_benchmark,
+                **specs[a], "env_steps": int(steps), "benchmark": float(bench),
                 "trajectory": self.config.trajectory,
                 "obs_layout": obs_layout(a).describe(), "act_layout": act_layout(a).describe(),
                 "action_scale": self.env.action_scale.as_dict(),
@@ -224,7 +237,7 @@ class Trainer:
                 "alpha": self.env_config.alpha, "beta": self.env_config.beta, "dt": self.env_config.dt,
                 "hover_action": self.problem.hover_action[a].tolist(),
             }
-            _atomic_text(json.dumps(side, indent=2, default=float), self.run_dir / f"actor_{a}.json")
+            _atomic_text(json.dumps(side, indent=2, default=float), folder / f"actor_{a}.json")
 
     def _load(self, ck: dict) -> None:
         if ck.get("version") != CHECKPOINT_VERSION:
@@ -236,6 +249,7 @@ class Trainer:
         self.last_benchmark = float(ck["last_benchmark"])
         self.best_benchmark = float(ck["best_benchmark"])
         self._keep_rows = (int(ck["eval_rows"]), int(ck["timing_rows"]))
+        self._best = ck["best"]
         torch.set_rng_state(ck["torch_global_rng"])
         if self.env_steps % self.segment_steps:
             raise ValueError(f"checkpoint at env step {self.env_steps} is not on a segment boundary "
@@ -285,6 +299,10 @@ class Trainer:
             self.last_benchmark = res.benchmark
             if not self.best_benchmark >= res.benchmark:  # also replaces the initial nan
                 self.best_benchmark = res.benchmark
+                # the best policy of the curve so far (kept in the checkpoint too, see _load)
+                self._best = {"actors": self.algo.actor_state(), "env_steps": int(self.env_steps),
+                              "benchmark": float(res.benchmark)}
+                self._write_actors(self.run_dir / BEST_DIR, self._best)
             evals.write(res.csv_row(self.env_steps))
             wall = self.wall_offset + time.perf_counter() - self._t0
             timing.write({"step": self.env_steps, "wall_s": f"{wall:.3f}",
@@ -297,6 +315,8 @@ class Trainer:
             while self.next_eval <= self.env_steps:
                 self.next_eval += cfg.eval_every
 
+        if self._best is not None:  # resumed: best/ as of the checkpoint (a later, dropped eval may have moved it)
+            self._write_actors(self.run_dir / BEST_DIR, self._best)
         try:
             if self.env_steps == 0:
                 maybe_eval()      # the untrained policy: the curve's first point

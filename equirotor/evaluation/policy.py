@@ -98,6 +98,8 @@ class PolicyController:
         scale = ActionScale(**{k: v for k, v in m["action_scale"].items() if k != "units"})
         obs_scale = ObsScale(**m["obs_scale"])
         label = name or f"{fw}-{m['build_spec']['family']} {m.get('algo', '')}".strip()
+        if name is None and m.get("env_steps") is not None:
+            label += f" @{int(m['env_steps'])}"
         return cls(actors, fw, scale, obs_scale, m["alpha"], m["beta"], name=label)
 
     def reset(self, n: int, rng: np.random.Generator | None = None) -> None:

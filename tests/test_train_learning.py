@@ -1,0 +1,44 @@
+"""Learning check (slow; a step budget, no wall-clock assertion): TD3 on mod-emlp learns to stabilise.
+
+The run uses the QUICK deviation of the demo (TD3 target rate tau = 0.05 instead of SPEC's 0.005, see
+equirotor.algos.config.QUICK) so that it fits a few CPU minutes; every other hyperparameter is SPEC 7.
+The best evaluated policy (run_dir/best) must
+  * score clearly above a random policy on the SPEC-8 benchmark (10 evaluation episodes),
+  * never crash in those episodes and end them near the goal (it holds position, not just passes by),
+  * hold a hover: started at rest at the goal, stay within 10 cm of it for 5 s.
+"""
+import numpy as np
+import pytest
+
+from equirotor.algos.config import QUICK, make_config
+from equirotor.algos.trainer import BEST_DIR, train
+from equirotor.evaluation import flight_metrics, fly
+from equirotor.evaluation.curves import evaluate_benchmark, make_eval_env, random_policy
+from equirotor.evaluation.policy import PolicyController
+
+BUDGET = 20_000  # env steps (vehicle-steps), ~15k gradient steps
+
+
+@pytest.mark.slow
+def test_td3_mod_emlp_learns_to_hold_position(tmp_path):
+    cfg = make_config("mod-emlp", algo="td3", seed=0, total_steps=BUDGET, overrides=QUICK)
+    res = train(cfg, out=tmp_path / "run", progress=False)
+    assert res.env_steps == BUDGET
+
+    ctrl = PolicyController.from_run(tmp_path / "run" / BEST_DIR)
+    env = make_eval_env("mod", cfg.eval_episodes)
+
+    def policy(obs):
+        return {a: v.astype(np.float32) for a, v in ctrl.actions(obs).items()}
+
+    learned = evaluate_benchmark(policy, env, seed=cfg.eval_seed)
+    rand = evaluate_benchmark(random_policy(env, 0), env, seed=cfg.eval_seed)
+    assert learned.benchmark == pytest.approx(res.best_benchmark, abs=1e-6)  # best/ is what the curve says
+    assert learned.benchmark > rand.benchmark + 0.5, (learned.benchmark, rand.benchmark)
+    assert learned.crash_rate == 0.0
+    assert float(np.mean(learned.ex_tail)) < 0.15  # [m], last second of each episode
+
+    log = fly(ctrl, "hover", duration=5.0)
+    ex = np.linalg.norm(log.ex[:, 0], axis=1)
+    assert ex.max() < 0.10, ex.max()
+    assert np.isfinite(flight_metrics(log)["ex_rmse_cm"])
