@@ -106,7 +106,8 @@ def test_report_is_self_contained(report):
     assert pos == sorted(pos)
     assert "EMA-smoothed per seed (weight 0.85)" in text and "±2σ" in text
     assert 'id="trajectories-3d"' in text and "scatter3d" in text
-    assert "altitude −z (m)" in text
+    # plotly's JSON encoder escapes non-ASCII unless orjson is installed: accept both spellings
+    assert "altitude −z (m)" in text or "altitude \\u2212z (m)" in text
 
 
 def test_report_renders_in_chromium_without_errors(report, tmp_path):
