@@ -50,7 +50,8 @@ import torch
 
 __all__ = [
     "ProblemSpec", "Algorithm", "UpdateCredit", "register_algorithm", "get_algorithm",
-    "build_algorithm", "algorithm_names", "numpy_rng_state", "set_numpy_rng_state",
+    "build_algorithm", "algorithm_names", "numpy_rng_state", "set_numpy_rng_state", "random_actions",
+    "build_twin_q_critics",
 ]
 
 FRAMEWORK_AGENTS = {"mono": ("mono",), "mod": ("trans", "yaw")}
@@ -349,3 +350,40 @@ def get_algorithm(name: str) -> type:
 
 def build_algorithm(name: str, problem: ProblemSpec, config, seed: int, device="cpu") -> Algorithm:
     return get_algorithm(name)(problem, config, seed, device=device)
+
+
+def random_actions(agent: str, n: int, gen: torch.Generator) -> torch.Tensor:
+    """(n, act_dim) uniform random actions of ``agent`` (warm-up exploration): scalar components
+    U(-1, 1), "vec" fields uniform in the unit ball (the range of the radial squash)."""
+    from ..envs.layout import act_layout
+
+    lay = act_layout(agent)
+    a = torch.rand((n, lay.dim), generator=gen) * 2 - 1
+    for s in lay.vec_starts():
+        d = torch.randn((n, 3), generator=gen)
+        d = d / d.norm(dim=1, keepdim=True).clamp_min(1e-12)
+        a[:, s:s + 3] = d * torch.rand((n, 1), generator=gen).pow(1.0 / 3.0)
+    return a
+
+
+def build_twin_q_critics(problem: "ProblemSpec", config, centralised: bool, stack: bool = True):
+    """Twin Q critics of every agent as ``[(module, [(agent, (member_1, member_2))])]``.
+
+    Centralised critics of all K agents see the same joint (obs, act), so with ``stack`` they are one
+    ensemble of 2K members (agent i owns members 2i, 2i+1): one batched matmul instead of K.
+    Otherwise each agent gets its own twin ensemble (centralised or local inputs). Draws from the
+    global torch RNG: call it inside the caller's seeded ``fork_rng``.
+    """
+    from ..nets import build_critic
+
+    fw, fam = problem.framework, config.net
+    if centralised and (len(problem.agents) == 1 or stack):
+        K = len(problem.agents)
+        net = build_critic(fw, fam, agent=None if fw == "mod" else "mono", kind="q", centralised=True,
+                           ensemble=2 * K, hidden=config.critic_hidden)
+        return [(net, [(a, (2 * i, 2 * i + 1)) for i, a in enumerate(problem.agents)])]
+    return [
+        (build_critic(fw, fam, agent=a, kind="q", centralised=centralised, ensemble=2, hidden=config.critic_hidden),
+         [(a, (0, 1))])
+        for a in problem.agents
+    ]

@@ -57,8 +57,7 @@ import math
 import numpy as np
 import torch
 
-from ..envs.layout import act_layout
-from .base import Algorithm, ProblemSpec, UpdateCredit, register_algorithm
+from .base import Algorithm, ProblemSpec, UpdateCredit, build_twin_q_critics, random_actions, register_algorithm
 from .buffer import Batch, ReplayBuffer
 from .regularizers import RegWeights, regularizer_terms, spatial_noise
 from .schedules import lr_schedules, set_lr
@@ -68,25 +67,13 @@ __all__ = ["SAC", "build_sac_networks", "random_actions"]
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
-def random_actions(agent: str, n: int, gen: torch.Generator) -> torch.Tensor:
-    """(n, act_dim) uniform random actions of ``agent``: scalar components U(-1, 1), "vec" fields
-    uniform in the unit ball (the range of the radial squash)."""
-    lay = act_layout(agent)
-    a = torch.rand((n, lay.dim), generator=gen) * 2 - 1
-    for s in lay.vec_starts():
-        d = torch.randn((n, 3), generator=gen)
-        d = d / d.norm(dim=1, keepdim=True).clamp_min(1e-12)
-        a[:, s:s + 3] = d * torch.rand((n, 1), generator=gen).pow(1.0 / 3.0)
-    return a
-
-
 def build_sac_networks(problem: ProblemSpec, config, seed: int):
     """Stochastic actors {agent: module} and critics [(module, [(agent, (m1, m2))])] for SAC.
 
     Built under a forked, seeded global torch RNG: initialisation depends on ``seed`` only and the
     caller's global RNG is untouched. Returns (actors, critics, centralised).
     """
-    from ..nets import build_critic, build_stochastic_actor
+    from ..nets import build_stochastic_actor
 
     fw, fam = problem.framework, config.net
     centralised = fw == "mono" or config.ctde
@@ -94,17 +81,7 @@ def build_sac_networks(problem: ProblemSpec, config, seed: int):
         torch.manual_seed(seed)
         actors = {a: build_stochastic_actor(fw, a, fam, hidden=config.actor_hidden, state_dependent_std=True)
                   for a in problem.agents}
-        critics = []
-        if centralised:
-            K = len(problem.agents)
-            net = build_critic(fw, fam, agent=None if fw == "mod" else "mono", kind="q", centralised=True,
-                               ensemble=2 * K, hidden=config.critic_hidden)
-            critics.append((net, [(a, (2 * i, 2 * i + 1)) for i, a in enumerate(problem.agents)]))
-        else:
-            for a in problem.agents:
-                net = build_critic(fw, fam, agent=a, kind="q", centralised=False, ensemble=2,
-                                   hidden=config.critic_hidden)
-                critics.append((net, [(a, (0, 1))]))
+        critics = build_twin_q_critics(problem, config, centralised)
     return actors, critics, centralised
 
 

@@ -40,7 +40,7 @@ import numpy as np
 import torch
 
 from ..envs.layout import act_layout
-from .base import Algorithm, ProblemSpec, UpdateCredit, register_algorithm
+from .base import Algorithm, ProblemSpec, UpdateCredit, build_twin_q_critics, random_actions, register_algorithm
 from .buffer import Batch, ReplayBuffer
 from .regularizers import RegWeights, regularized_actions
 from .schedules import exploration_noise, lr_schedules, set_lr
@@ -69,42 +69,20 @@ def clip_action(agent: str, a: torch.Tensor, bound: float = 1.0) -> torch.Tensor
     return out
 
 
-def _random_actions(agent: str, n: int, gen: torch.Generator) -> torch.Tensor:
-    """Uniform random actions: per component U(-1, 1), vec fields uniform in the unit ball."""
-    lay = act_layout(agent)
-    a = torch.rand((n, lay.dim), generator=gen) * 2 - 1
-    for s in lay.vec_starts():
-        d = torch.randn((n, 3), generator=gen)
-        d = d / d.norm(dim=1, keepdim=True).clamp_min(1e-12)
-        r = torch.rand((n, 1), generator=gen).pow(1.0 / 3.0)
-        a[:, s:s + 3] = d * r
-    return a
-
-
 def build_networks(problem: ProblemSpec, config, seed: int):
     """Actors {agent: module} and critics (list of (module, [(agent, member_rows)])) for TD3.
 
     Built with a forked, seeded global torch RNG so that initialisation depends on ``seed`` only and
     leaves the caller's global RNG untouched.
     """
-    from ..nets import build_actor, build_critic
+    from ..nets import build_actor
 
     fw, fam = problem.framework, config.net
     centralised = fw == "mono" or config.ctde
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         actors = {a: build_actor(fw, a, fam, hidden=config.actor_hidden) for a in problem.agents}
-        critics = []
-        if centralised and (len(problem.agents) == 1 or config.td3.stack_critics):
-            K = len(problem.agents)
-            net = build_critic(fw, fam, agent=None if fw == "mod" else "mono", kind="q", centralised=True,
-                               ensemble=2 * K, hidden=config.critic_hidden)
-            critics.append((net, [(a, (2 * i, 2 * i + 1)) for i, a in enumerate(problem.agents)]))
-        else:
-            for a in problem.agents:
-                net = build_critic(fw, fam, agent=a, kind="q", centralised=centralised, ensemble=2,
-                                   hidden=config.critic_hidden)
-                critics.append((net, [(a, (0, 1))]))
+        critics = build_twin_q_critics(problem, config, centralised, stack=config.td3.stack_critics)
     return actors, critics, centralised
 
 
@@ -157,7 +135,7 @@ class TD3(Algorithm):
         o = self._obs_tensors(obs)
         n = next(iter(o.values())).shape[0]
         if explore and self.env_steps < self.learning_starts:
-            return {a: _random_actions(a, n, self.torch_gen).numpy() for a in self.agents}
+            return {a: random_actions(a, n, self.torch_gen).numpy() for a in self.agents}
         out = {}
         sigma = self.noise(self.env_steps)
         for a in self.agents:

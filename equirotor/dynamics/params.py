@@ -6,7 +6,7 @@ or per-vehicle arrays of shape (N,) (J: (N, 3)), as produced by domain randomisa
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 

@@ -249,7 +249,7 @@ def render_report(evaluation: Evaluation, groups=(), title: str | None = None, c
     now = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     body = [f"<h1>{_e(title)}</h1>",
             "<div id='page-errors' class='errors' hidden></div>",
-            f"<p class='status' id='render-status' data-figures='0' data-rendered='0' data-errors='0'>"
+            "<p class='status' id='render-status' data-figures='0' data-rendered='0' data-errors='0'>"
             "interactive figures not rendered (JavaScript disabled?)</p>",
             f"<p class='caption'>Generated {_e(now)} by equirotor {_e(__version__)}. "
             f"{_e(evaluation.title())}.</p>"]
