@@ -15,9 +15,6 @@ Per control step ``ctrl(state, ref, dt)`` reproduces exactly what the training e
 """
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
 import numpy as np
 import torch
 
@@ -35,32 +32,11 @@ _FRAMEWORK_AGENTS = {"mono": ("mono",), "mod": ("trans", "yaw")}
 
 def load_actors(run_dir) -> tuple[dict, dict]:
     """({agent: actor module in eval mode}, {agent: sidecar dict}) from a run directory (or any folder
-    holding actor_<agent>.pt / actor_<agent>.json)."""
-    from ..nets import build_from_spec
+    holding actor_<agent>.pt / actor_<agent>.json). Raises ValueError naming what is missing."""
+    from ..algos.actor_files import load_run
 
-    run_dir = Path(run_dir)
-    sidecars = sorted(run_dir.glob("actor_*.json"))
-    if not sidecars:
-        raise FileNotFoundError(f"no actor_<agent>.json in {run_dir}; is it a training run directory?")
-    actors, meta = {}, {}
-    for p in sidecars:
-        side = json.loads(p.read_text())
-        agent = side["build_spec"]["agent"]
-        net = build_from_spec(side["build_spec"])
-        pt = run_dir / f"actor_{agent}.pt"
-        if not pt.exists():
-            raise FileNotFoundError(f"{pt} is missing (its sidecar {p.name} exists)")
-        net.load_state_dict(torch.load(pt, weights_only=True, map_location="cpu"))
-        net.eval()
-        net.requires_grad_(False)
-        actors[agent], meta[agent] = net, side
-    frameworks = {m["build_spec"]["framework"] for m in meta.values()}
-    if len(frameworks) != 1:
-        raise ValueError(f"actors in {run_dir} mix frameworks {sorted(frameworks)}")
-    fw = frameworks.pop()
-    if tuple(sorted(actors)) != tuple(sorted(_FRAMEWORK_AGENTS[fw])):
-        raise ValueError(f"{run_dir} holds actors {sorted(actors)}; framework {fw!r} needs {_FRAMEWORK_AGENTS[fw]}")
-    return actors, meta
+    run = load_run(run_dir)
+    return run.actors, run.sides
 
 
 class PolicyController:

@@ -5,7 +5,7 @@ parity-checked against PyTorch at export time.
 
 Modules:
     api            export_run / export_actors, parity checks, ExportResult
-    loading        load_actors / load_run: the trainer's actor_<agent>.pt files
+    (load_actors / load_run: re-exported from equirotor.algos.actor_files, the trainer's actor files)
     onnx_io        torch -> ONNX (one input ``obs``, one output ``act``, dynamic batch), onnxruntime runner
     torchscript_io torch.jit.trace export
     onnx2c         ONNX -> C code generator (constant folding, static shapes at batch 1)
@@ -17,7 +17,7 @@ from .api import (
     FORMATS, ExportParityError, ExportResult, export_actors, export_run, random_observations,
     random_wrench_inputs, reference_wrench,
 )
-from .loading import RunActors, load_actors, load_run
+from ..algos.actor_files import RunActors, load_actors, load_run
 from .onnx2c import SUPPORTED_OPS, CFunction, onnx_to_c
 from .sidecar import SIDECAR_KEYS, SIDECAR_NAME, read_sidecar
 from .wrench import WRENCH_IN, WRENCH_OUT, Wrench

@@ -357,7 +357,7 @@ def _float32_noise(actor, obs: np.ndarray) -> float:
 def export_run(run_dir: str | Path, fmt: str, out_dir: str | Path, **kwargs) -> ExportResult:
     """Export the actors of the trainer's run directory ``run_dir`` (see :func:`export_actors` for
     ``fmt`` and keyword arguments; the environment configuration is read from the run)."""
-    from .loading import load_run
+    from ..algos.actor_files import load_run
 
     if fmt not in FORMATS:  # fail before reading anything
         raise ValueError(f"format must be one of {FORMATS}, got {fmt!r}")

@@ -1,4 +1,5 @@
-"""Read the actors of a training run directory.
+"""Read the actors of a training run directory (the reader beside the trainer that writes them;
+used by evaluation and export).
 
 The trainer (:mod:`equirotor.algos.trainer`) writes, per agent,
     actor_<agent>.pt     the actor's state dict (tensors only; ``torch.load(weights_only=True)``)
@@ -48,6 +49,8 @@ class RunActors:
     algo: str | None = None
     env_config: EnvConfig = field(default_factory=EnvConfig)
     files: dict = field(default_factory=dict)
+    #: {agent: the actor_<agent>.json sidecar as written by the trainer}
+    sides: dict = field(default_factory=dict)
 
 
 def find_actor_files(run_dir: Path) -> dict[str, Path]:
@@ -184,7 +187,7 @@ def load_run(run_dir) -> RunActors:
         try:
             net.load_state_dict(state)
         except RuntimeError as e:
-            raise ValueError(f"actor file {found[a]} does not match its spec {spec}: {e}") from e
+            raise ValueError(f"the weights in actor file {found[a]} do not match its spec {spec}: {e}") from e
         net.eval()
         for p in net.parameters():
             p.requires_grad_(False)
@@ -199,7 +202,7 @@ def load_run(run_dir) -> RunActors:
     if conf:
         files["config"] = "config.json"
     algo = next((sides[a].get("algo") for a in agents if sides[a].get("algo")), None) or conf.get("algo")
-    return RunActors(run_dir, framework, families.pop(), agents, actors, build_specs, algo, env_cfg, files)
+    return RunActors(run_dir, framework, families.pop(), agents, actors, build_specs, algo, env_cfg, files, sides)
 
 
 def load_actors(run_dir) -> dict:
