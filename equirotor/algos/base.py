@@ -51,7 +51,7 @@ import torch
 __all__ = [
     "ProblemSpec", "Algorithm", "UpdateCredit", "register_algorithm", "get_algorithm",
     "build_algorithm", "algorithm_names", "numpy_rng_state", "set_numpy_rng_state", "random_actions",
-    "build_twin_q_critics",
+    "build_twin_q_critics", "OffPolicyAlgorithm",
 ]
 
 FRAMEWORK_AGENTS = {"mono": ("mono",), "mod": ("trans", "yaw")}
@@ -387,3 +387,53 @@ def build_twin_q_critics(problem: "ProblemSpec", config, centralised: bool, stac
          [(a, (0, 1))])
         for a in problem.agents
     ]
+
+
+class OffPolicyAlgorithm(Algorithm):
+    """Shared plumbing of the replay-buffer algorithms (TD3, SAC): the buffer, exact fractional
+    update credit from ``learning_starts`` on, and how critic modules are fed.
+
+    Subclasses call :meth:`_init_replay` in their constructor, set ``self.centralised`` and implement
+    ``gradient_step(env_steps, log)`` (``log``: whether the caller keeps the returned logs).
+    """
+
+    off_policy = True
+
+    def _init_replay(self, config) -> None:
+        from .buffer import ReplayBuffer
+
+        self.buffer = ReplayBuffer(self.agents, self.problem.obs_dims, self.problem.act_dims, config.buffer_size,
+                                   self.device)
+        self.credit = UpdateCredit(config.updates_per_step)
+        self._counted = 0          # env steps already converted into update credit
+
+    def record(self, obs, actions, rewards, next_obs, terminated, truncated) -> None:
+        self.buffer.add(obs, actions, rewards, next_obs, terminated, truncated)
+        self.env_steps += int(np.asarray(terminated).reshape(-1).shape[0])
+
+    def update(self, env_steps: int) -> dict:
+        env_steps = int(env_steps)
+        start = max(self._counted, self.learning_starts)
+        if env_steps <= start or len(self.buffer) < self.batch_size:
+            self._counted = max(self._counted, min(env_steps, start))
+            return {}
+        n = self.credit.take(env_steps - start)
+        self._counted = env_steps
+        logs = {}
+        for i in range(n):
+            logs = self.gradient_step(env_steps, log=(i == n - 1))
+        return logs
+
+    @abc.abstractmethod
+    def gradient_step(self, env_steps: int, log: bool = True) -> dict:
+        """One critic update (and the delayed actor / target updates it triggers); scalar logs."""
+
+    def _joint(self, parts: dict) -> torch.Tensor:
+        return torch.cat([parts[a] for a in self.agents], dim=-1)
+
+    def _critic_inputs(self, members, obs: dict, act: dict):
+        """(obs, act) fed to a critic module: joint when centralised, the member's agent's own otherwise."""
+        if self.centralised:
+            return self._joint(obs), self._joint(act)
+        a = members[0][0]
+        return obs[a], act[a]

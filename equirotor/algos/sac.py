@@ -57,8 +57,8 @@ import math
 import numpy as np
 import torch
 
-from .base import Algorithm, ProblemSpec, UpdateCredit, build_twin_q_critics, random_actions, register_algorithm
-from .buffer import Batch, ReplayBuffer
+from .base import OffPolicyAlgorithm, ProblemSpec, build_twin_q_critics, random_actions, register_algorithm
+from .buffer import Batch
 from .regularizers import RegWeights, regularizer_terms, spatial_noise
 from .schedules import lr_schedules, set_lr
 
@@ -86,9 +86,8 @@ def build_sac_networks(problem: ProblemSpec, config, seed: int):
 
 
 @register_algorithm("sac")
-class SAC(Algorithm):
+class SAC(OffPolicyAlgorithm):
     actor_kind = "stochastic"
-    off_policy = True
 
     def __init__(self, problem: ProblemSpec, config, seed: int, device="cpu"):
         super().__init__(problem, config, seed, device)
@@ -118,9 +117,7 @@ class SAC(Algorithm):
                           if self.autotune else {})
 
         self.hover = {a: torch.as_tensor(problem.hover_action[a], device=self.device) for a in self.agents}
-        self.buffer = ReplayBuffer(self.agents, problem.obs_dims, problem.act_dims, c.buffer_size, self.device)
-        self.credit = UpdateCredit(c.updates_per_step)
-        self._counted = 0          # env steps already converted into update credit
+        self._init_replay(c)
         # parameter lists cached once (module traversal costs more than the tiny matmuls here)
         self._critic_params = [list(m.parameters()) for m, _ in self.critics]
         self._actor_params = {a: list(m.parameters()) for a, m in self.actor.items()}
@@ -151,34 +148,6 @@ class SAC(Algorithm):
                 act = self.actor[a](o[a])   # squashed mean; draws nothing
             out[a] = act.cpu().numpy().astype(np.float32, copy=False)
         return out
-
-    def record(self, obs, actions, rewards, next_obs, terminated, truncated) -> None:
-        self.buffer.add(obs, actions, rewards, next_obs, terminated, truncated)
-        self.env_steps += int(np.asarray(terminated).reshape(-1).shape[0])
-
-    # ---- learning ------------------------------------------------------------------------------
-    def update(self, env_steps: int) -> dict:
-        env_steps = int(env_steps)
-        start = max(self._counted, self.learning_starts)
-        if env_steps <= start or len(self.buffer) < self.batch_size:
-            self._counted = max(self._counted, min(env_steps, start))
-            return {}
-        n = self.credit.take(env_steps - start)
-        self._counted = env_steps
-        logs = {}
-        for _ in range(n):
-            logs = self.gradient_step(env_steps)
-        return logs
-
-    def _joint(self, parts: dict) -> torch.Tensor:
-        return torch.cat([parts[a] for a in self.agents], dim=-1)
-
-    def _critic_inputs(self, members, obs: dict, act: dict):
-        """(obs, act) of a critic module: joint when centralised, its agent's own otherwise."""
-        if self.centralised:
-            return self._joint(obs), self._joint(act)
-        a = members[0][0]
-        return obs[a], act[a]
 
     def _alphas(self) -> dict:
         return {a: self.log_alpha[a].detach().exp() for a in self.agents}
@@ -233,7 +202,7 @@ class SAC(Algorithm):
                 ys.append(y)
         return ys
 
-    def gradient_step(self, env_steps: int) -> dict:
+    def gradient_step(self, env_steps: int, log: bool = True) -> dict:
         """One critic update, one actor (+ temperature) update and, every target_update_every, a
         Polyak update of the target critics, on one fresh batch.
 

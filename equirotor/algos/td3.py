@@ -40,8 +40,8 @@ import numpy as np
 import torch
 
 from ..envs.layout import act_layout
-from .base import Algorithm, ProblemSpec, UpdateCredit, build_twin_q_critics, random_actions, register_algorithm
-from .buffer import Batch, ReplayBuffer
+from .base import OffPolicyAlgorithm, ProblemSpec, build_twin_q_critics, random_actions, register_algorithm
+from .buffer import Batch
 from .regularizers import RegWeights, regularized_actions
 from .schedules import exploration_noise, lr_schedules, set_lr
 
@@ -87,9 +87,8 @@ def build_networks(problem: ProblemSpec, config, seed: int):
 
 
 @register_algorithm("td3")
-class TD3(Algorithm):
+class TD3(OffPolicyAlgorithm):
     actor_kind = "deterministic"
-    off_policy = True
 
     def __init__(self, problem: ProblemSpec, config, seed: int, device="cpu"):
         super().__init__(problem, config, seed, device)
@@ -112,9 +111,7 @@ class TD3(Algorithm):
                                 c.weight_decay)
         self.critic_opt = [_adamw(m.parameters(), c.critic_lr, c.weight_decay) for m, _ in self.critics]
         self.hover = {a: torch.as_tensor(problem.hover_action[a], device=self.device) for a in self.agents}
-        self.buffer = ReplayBuffer(self.agents, problem.obs_dims, problem.act_dims, c.buffer_size, self.device)
-        self.credit = UpdateCredit(c.updates_per_step)
-        self._counted = 0          # env steps already converted into update credit
+        self._init_replay(c)
         self.actor_updates = 0
         # parameter lists cached once (module traversal costs more than the tiny matmuls here)
         self._actor_params = {a: list(m.parameters()) for a, m in self.actor.items()}
@@ -144,34 +141,6 @@ class TD3(Algorithm):
                 act = clip_action(a, act + sigma * torch.randn(act.shape, generator=self.torch_gen).to(act.device))
             out[a] = act.cpu().numpy().astype(np.float32, copy=False)
         return out
-
-    def record(self, obs, actions, rewards, next_obs, terminated, truncated) -> None:
-        self.buffer.add(obs, actions, rewards, next_obs, terminated, truncated)
-        self.env_steps += int(np.asarray(terminated).reshape(-1).shape[0])
-
-    # ---- learning ------------------------------------------------------------------------------
-    def update(self, env_steps: int) -> dict:
-        env_steps = int(env_steps)
-        start = max(self._counted, self.learning_starts)
-        if env_steps <= start or len(self.buffer) < self.batch_size:
-            self._counted = max(self._counted, min(env_steps, start))
-            return {}
-        n = self.credit.take(env_steps - start)
-        self._counted = env_steps
-        logs = {}
-        for i in range(n):
-            logs = self.gradient_step(env_steps, log=(i == n - 1))
-        return logs
-
-    def _joint(self, parts: dict) -> torch.Tensor:
-        return torch.cat([parts[a] for a in self.agents], dim=-1)
-
-    def _critic_inputs(self, members, obs: dict, act: dict):
-        """(obs, act) fed to a critic module: joint when centralised, the member's agent's own otherwise."""
-        if self.centralised:
-            return self._joint(obs), self._joint(act)
-        a = members[0][0]
-        return obs[a], act[a]
 
     def target_values(self, batch: Batch) -> list:
         """TD targets y, one (E, B) tensor per critic module (row r = target of the agent owning member r)."""
