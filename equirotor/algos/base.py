@@ -51,7 +51,7 @@ import torch
 __all__ = [
     "ProblemSpec", "Algorithm", "UpdateCredit", "register_algorithm", "get_algorithm",
     "build_algorithm", "algorithm_names", "numpy_rng_state", "set_numpy_rng_state", "random_actions",
-    "build_twin_q_critics", "OffPolicyAlgorithm",
+    "build_twin_q_critics", "OffPolicyAlgorithm", "make_adamw",
 ]
 
 FRAMEWORK_AGENTS = {"mono": ("mono",), "mod": ("trans", "yaw")}
@@ -437,3 +437,13 @@ class OffPolicyAlgorithm(Algorithm):
             return self._joint(obs), self._joint(act)
         a = members[0][0]
         return obs[a], act[a]
+
+
+def make_adamw(params, lr: float, weight_decay: float) -> torch.optim.Optimizer:
+    """AdamW (SPEC 7) with PyTorch's fused kernel where available: one kernel for all parameters,
+    several times faster than the per-tensor loop for these small networks on CPU."""
+    params = list(params)
+    try:
+        return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay, fused=True)
+    except (RuntimeError, ValueError):
+        return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay, foreach=True)

@@ -56,7 +56,7 @@ import math
 import numpy as np
 import torch
 
-from .base import Algorithm, ProblemSpec, register_algorithm
+from .base import Algorithm, ProblemSpec, make_adamw, register_algorithm
 from .regularizers import RegWeights, regularizer_terms, spatial_noise
 from .schedules import lr_schedules, set_lr
 
@@ -141,9 +141,9 @@ class PPO(Algorithm):
         actors, critics, self.centralised = build_ppo_networks(problem, c, seed)
         self.actor = {a: m.to(self.device) for a, m in actors.items()}
         self.critic = {a: m.to(self.device) for a, m in critics.items()}
-        self.actor_opt = {a: _adamw(m.parameters(), c.actor_lr, p.l2)
+        self.actor_opt = {a: make_adamw(m.parameters(), c.actor_lr, p.l2)
                           for a, m in self.actor.items()}
-        self.critic_opt = {a: _adamw(m.parameters(), c.critic_lr, p.l2)
+        self.critic_opt = {a: make_adamw(m.parameters(), c.critic_lr, p.l2)
                            for a, m in self.critic.items()}
         self.hover = {a: torch.as_tensor(problem.hover_action[a], device=self.device) for a in self.agents}
         self._actor_params = {a: list(m.parameters()) for a, m in self.actor.items()}
@@ -378,8 +378,3 @@ class PPO(Algorithm):
         self.t = t
         self.updates = int(s["updates"])
         self._pending = None
-
-
-def _adamw(params, lr: float, weight_decay: float) -> torch.optim.Optimizer:
-    # foreach: one fused update over all tensors of a module (about 2x faster on CPU for these sizes)
-    return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay, foreach=True)

@@ -57,7 +57,7 @@ import math
 import numpy as np
 import torch
 
-from .base import OffPolicyAlgorithm, ProblemSpec, build_twin_q_critics, random_actions, register_algorithm
+from .base import OffPolicyAlgorithm, ProblemSpec, build_twin_q_critics, make_adamw, random_actions, register_algorithm
 from .buffer import Batch
 from .regularizers import RegWeights, regularizer_terms, spatial_noise
 from .schedules import lr_schedules, set_lr
@@ -101,8 +101,8 @@ class SAC(OffPolicyAlgorithm):
         self.actor = {a: m.to(self.device) for a, m in actors.items()}
         self.critics = [(m.to(self.device), members) for m, members in critics]
         self.critic_targets = [_frozen_copy(m) for m, _ in self.critics]
-        self.actor_opt = {a: _adamw(m.parameters(), c.actor_lr, c.weight_decay) for a, m in self.actor.items()}
-        self.critic_opt = [_adamw(m.parameters(), c.critic_lr, c.weight_decay) for m, _ in self.critics]
+        self.actor_opt = {a: make_adamw(m.parameters(), c.actor_lr, c.weight_decay) for a, m in self.actor.items()}
+        self.critic_opt = [make_adamw(m.parameters(), c.critic_lr, c.weight_decay) for m, _ in self.critics]
 
         # temperature: log(alpha_i) per agent (a leaf tensor, trained only with autotune)
         self.autotune = bool(s.autotune)
@@ -326,11 +326,6 @@ class SAC(OffPolicyAlgorithm):
         self.buffer.load_state_dict(s["buffer"])
         self.credit.load_state_dict(s["credit"])
         self._counted = int(s["counted"])
-
-
-def _adamw(params, lr: float, weight_decay: float) -> torch.optim.Optimizer:
-    # foreach: one fused update over all tensors of a module (about 2x faster on CPU for these sizes)
-    return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay, foreach=True)
 
 
 def _set_grads(loss: torch.Tensor, params: list) -> None:

@@ -40,7 +40,7 @@ import numpy as np
 import torch
 
 from ..envs.layout import act_layout
-from .base import OffPolicyAlgorithm, ProblemSpec, build_twin_q_critics, random_actions, register_algorithm
+from .base import OffPolicyAlgorithm, ProblemSpec, build_twin_q_critics, make_adamw, random_actions, register_algorithm
 from .buffer import Batch
 from .regularizers import RegWeights, regularized_actions
 from .schedules import exploration_noise, lr_schedules, set_lr
@@ -107,9 +107,9 @@ class TD3(OffPolicyAlgorithm):
         self.critic_targets = [_frozen_copy(m) for m, _ in self.critics]
         # one AdamW over all actors (elementwise, same lr: identical to one per actor, one step call) and
         # one per critic module; the grad-norm clip is per agent (actor) / per agent's members (critic)
-        self.actor_opt = _adamw([p for a in self.agents for p in self.actor[a].parameters()], c.actor_lr,
+        self.actor_opt = make_adamw([p for a in self.agents for p in self.actor[a].parameters()], c.actor_lr,
                                 c.weight_decay)
-        self.critic_opt = [_adamw(m.parameters(), c.critic_lr, c.weight_decay) for m, _ in self.critics]
+        self.critic_opt = [make_adamw(m.parameters(), c.critic_lr, c.weight_decay) for m, _ in self.critics]
         self.hover = {a: torch.as_tensor(problem.hover_action[a], device=self.device) for a in self.agents}
         self._init_replay(c)
         self.actor_updates = 0
@@ -284,16 +284,6 @@ def _frozen_copy(m: torch.nn.Module) -> torch.nn.Module:
     t = copy.deepcopy(m)
     t.requires_grad_(False)
     return t
-
-
-def _adamw(params, lr: float, weight_decay: float) -> torch.optim.Optimizer:
-    # fused: one kernel for all parameters (several times faster for these small nets on CPU),
-    # same update rule as the reference implementation
-    params = list(params)
-    try:
-        return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay, fused=True)
-    except (RuntimeError, ValueError):
-        return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay)
 
 
 def _clip_member_groups(all_params: list, groups: list, max_norm: float) -> None:
