@@ -70,24 +70,34 @@ def saturate(f, M, params: QuadParams):
     n = f.shape[0]
     p = params.broadcast(n)
     fa, Ma, T = np.empty(n), np.empty((n, 3)), np.empty((n, 4))
-    # fused kernel: at small N the numpy formulation costs ~25 us of dispatch per call
-    _saturate_kernel(f, M, p["d"], p["c_tf"], p["T_min"], p["T_max"], fa, Ma, T)
+    # compiled kernels: at small N the numpy formulation costs ~25 us of dispatch per call
+    mix_kernel(f, M, p["d"], p["c_tf"], p["T_min"], p["T_max"], True, T)
+    unmix_kernel(T, p["d"], p["c_tf"], fa, Ma)
     return fa, Ma, T
 
 
 @numba.njit(cache=True)
-def _saturate_kernel(f, M, d, c_tf, T_min, T_max, fa, Ma, T):
+def mix_kernel(f, M, d, c_tf, T_min, T_max, clip, T_out):
+    """Motor thrusts T_out (N, 4) [N] of the wrench (f (N,), M (N, 3)), clipped per motor to
+    [T_min, T_max] when ``clip``; per-vehicle d, c_tf, T_min, T_max (N,). Shared with the env kernels."""
     for i in range(f.shape[0]):
         a = 2.0 * M[i, 0] / d[i]
         b = 2.0 * M[i, 1] / d[i]
         c = M[i, 2] / c_tf[i]
-        T[i, 0] = 0.25 * (f[i] + b - c)
-        T[i, 1] = 0.25 * (f[i] - a + c)
-        T[i, 2] = 0.25 * (f[i] - b - c)
-        T[i, 3] = 0.25 * (f[i] + a + c)
-        for j in range(4):
-            T[i, j] = min(max(T[i, j], T_min[i]), T_max[i])
-        fa[i] = T[i, 0] + T[i, 1] + T[i, 2] + T[i, 3]
-        Ma[i, 0] = d[i] * (T[i, 3] - T[i, 1])
-        Ma[i, 1] = d[i] * (T[i, 0] - T[i, 2])
-        Ma[i, 2] = c_tf[i] * (T[i, 1] + T[i, 3] - T[i, 0] - T[i, 2])
+        T_out[i, 0] = 0.25 * (f[i] + b - c)
+        T_out[i, 1] = 0.25 * (f[i] - a + c)
+        T_out[i, 2] = 0.25 * (f[i] - b - c)
+        T_out[i, 3] = 0.25 * (f[i] + a + c)
+        if clip:
+            for k in range(4):
+                T_out[i, k] = min(max(T_out[i, k], T_min[i]), T_max[i])
+
+
+@numba.njit(cache=True)
+def unmix_kernel(T, d, c_tf, f_out, M_out):
+    """Wrench (f_out (N,) [N], M_out (N, 3) [N m]) produced by motor thrusts T (N, 4)."""
+    for i in range(T.shape[0]):
+        f_out[i] = T[i, 0] + T[i, 1] + T[i, 2] + T[i, 3]
+        M_out[i, 0] = d[i] * (T[i, 3] - T[i, 1])
+        M_out[i, 1] = d[i] * (T[i, 0] - T[i, 2])
+        M_out[i, 2] = c_tf[i] * (T[i, 1] + T[i, 3] - T[i, 0] - T[i, 2])

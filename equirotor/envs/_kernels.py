@@ -15,6 +15,8 @@ from math import atan2, sqrt
 import numba
 import numpy as np
 
+from ..dynamics.mixer import mix_kernel as mix, unmix_kernel as unmix  # noqa: F401  (used here and by vec_env)
+
 FW_MONO = 0
 FW_MOD = 1
 
@@ -88,34 +90,6 @@ def command_wrench(fw, a_main, a_yaw, R, W, f_min, f_max, M12, tau_s, M3s, J3, f
             M_out[i, 1] = p2 - J3 * W[i, 2] * W[i, 0]
             M_out[i, 2] = _clip1(a_yaw[i, 0]) * M3s
     return bad
-
-
-@numba.njit(cache=True)
-def mix(f, M, d, c_tf, T_min, T_max, clip, T_out):
-    """Motor thrusts T (N, 4) [N] of the wrench (f, M) (SPEC mixer), clipped to [T_min, T_max] if clip."""
-    n = f.shape[0]
-    for i in range(n):
-        a = 2.0 * M[i, 0] / d[i]
-        b = 2.0 * M[i, 1] / d[i]
-        c = M[i, 2] / c_tf[i]
-        T_out[i, 0] = 0.25 * (f[i] + b - c)
-        T_out[i, 1] = 0.25 * (f[i] - a + c)
-        T_out[i, 2] = 0.25 * (f[i] - b - c)
-        T_out[i, 3] = 0.25 * (f[i] + a + c)
-        if clip:
-            for k in range(4):
-                T_out[i, k] = _clip(T_out[i, k], T_min[i], T_max[i])
-
-
-@numba.njit(cache=True)
-def unmix(T, d, c_tf, f_out, M_out):
-    """Wrench (f (N,) [N], M (N, 3) [N m]) produced by motor thrusts T (N, 4)."""
-    n = T.shape[0]
-    for i in range(n):
-        f_out[i] = T[i, 0] + T[i, 1] + T[i, 2] + T[i, 3]
-        M_out[i, 0] = d[i] * (T[i, 3] - T[i, 1])
-        M_out[i, 1] = d[i] * (T[i, 0] - T[i, 2])
-        M_out[i, 2] = c_tf[i] * (T[i, 1] + T[i, 3] - T[i, 0] - T[i, 2])
 
 
 @numba.njit(cache=True)
