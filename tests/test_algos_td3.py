@@ -233,3 +233,44 @@ def test_bad_observations_are_named():
         algo.act({"trans": np.zeros((2, 15), np.float32)}, explore=False)
     with pytest.raises(ValueError, match=r"obs\['yaw'\] must have shape \(N, 3\)"):
         algo.act({"trans": np.zeros((2, 15), np.float32), "yaw": np.zeros((2, 4), np.float32)}, explore=False)
+
+
+@pytest.mark.parametrize("algo_name", ["td3", "sac"])
+def test_emlp_target_weight_cache_follows_polyak_and_load(algo_name, rng):
+    """Target networks keep their fused EMLP weights cached across gradient steps; every target
+    value must still equal an uncached evaluation after Polyak updates and after load_state_dict."""
+    from equirotor.nets.emlp import EMLP
+
+    cfg = make_config(framework="mod", net="emlp", algo=algo_name, overrides=["td3.policy_delay=1"],
+                      **dict(SMALL, critic_hidden=(8, 8)))
+    algo = build_algorithm(algo_name, problem("mod"), cfg, seed=0)
+    fill(algo, rng)
+    tnet = algo.critic_targets[0]
+    emlps = [m for m in tnet.modules() if isinstance(m, EMLP)]
+    assert emlps and all(m._cache is not None for m in emlps)
+    net, members = algo.critics[0]
+    batch = algo.buffer.sample(16, torch.Generator().manual_seed(1))
+    obs, act = algo._critic_inputs(members, batch.next_obs, batch.act)
+
+    def cached_and_fresh():
+        with torch.no_grad():
+            cached = tnet(obs, act)
+            saved = [m._cache for m in emlps]
+            for m in emlps:
+                m._cache = None
+            fresh = tnet(obs, act)
+            for m, c in zip(emlps, saved):
+                m._cache = c
+        return cached, fresh
+
+    for _ in range(3):
+        algo.update(algo.env_steps + 16)   # gradient steps + Polyak averaging of the targets
+        c, f = cached_and_fresh()
+        assert torch.equal(c, f)
+    state = algo.state_dict()
+    other = build_algorithm(algo_name, problem("mod"), cfg, seed=5)
+    with torch.no_grad():
+        other.critic_targets[0](obs, act)  # fill other's cache before loading
+    other.load_state_dict(state)
+    with torch.no_grad():
+        assert torch.equal(other.critic_targets[0](obs, act), tnet(obs, act))

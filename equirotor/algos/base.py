@@ -41,6 +41,7 @@ Conventions shared by all algorithms:
 from __future__ import annotations
 
 import abc
+import copy
 from dataclasses import dataclass
 from fractions import Fraction
 from typing import ClassVar, Mapping
@@ -51,7 +52,7 @@ import torch
 __all__ = [
     "ProblemSpec", "Algorithm", "UpdateCredit", "register_algorithm", "get_algorithm",
     "build_algorithm", "algorithm_names", "numpy_rng_state", "set_numpy_rng_state", "random_actions",
-    "build_twin_q_critics", "OffPolicyAlgorithm", "make_adamw",
+    "build_twin_q_critics", "OffPolicyAlgorithm", "make_adamw", "frozen_copy",
 ]
 
 FRAMEWORK_AGENTS = {"mono": ("mono",), "mod": ("trans", "yaw")}
@@ -407,6 +408,17 @@ class OffPolicyAlgorithm(Algorithm):
         self.credit = UpdateCredit(config.updates_per_step)
         self._counted = 0          # env steps already converted into update credit
 
+    def _keep_weight_cache(self, modules) -> None:
+        """Keep :func:`equirotor.nets.cached_weights` open on ``modules`` (target networks) for the
+        algorithm's lifetime: EMLP targets rebuild their fused weights only after Polyak averaging or a
+        load changed them (version checked), not at every target evaluation. No-op for other families."""
+        import contextlib
+
+        from ..nets import cached_weights
+
+        self._weight_cache = contextlib.ExitStack()
+        self._weight_cache.enter_context(cached_weights(*modules))
+
     def record(self, obs, actions, rewards, next_obs, terminated, truncated) -> None:
         self.buffer.add(obs, actions, rewards, next_obs, terminated, truncated)
         self.env_steps += int(np.asarray(terminated).reshape(-1).shape[0])
@@ -439,11 +451,15 @@ class OffPolicyAlgorithm(Algorithm):
         return obs[a], act[a]
 
 
-def make_adamw(params, lr: float, weight_decay: float) -> torch.optim.Optimizer:
-    """AdamW (SPEC 7) with PyTorch's fused kernel where available: one kernel for all parameters,
-    several times faster than the per-tensor loop for these small networks on CPU."""
-    params = list(params)
-    try:
-        return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay, fused=True)
-    except (RuntimeError, ValueError):
-        return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay, foreach=True)
+def make_adamw(params, lr: float, weight_decay: float):
+    """AdamW (SPEC 7) stepped with one fused kernel call (:class:`equirotor.algos.optim.AdamW`)."""
+    from .optim import make_adamw as _make
+
+    return _make(params, lr, weight_decay)
+
+
+def frozen_copy(m: torch.nn.Module) -> torch.nn.Module:
+    """A deep copy of ``m`` with gradients off (target networks)."""
+    t = copy.deepcopy(m)
+    t.requires_grad_(False)
+    return t

@@ -57,6 +57,7 @@ import numpy as np
 import torch
 
 from .base import Algorithm, ProblemSpec, make_adamw, register_algorithm
+from .optim import clip_grad_norm
 from .regularizers import RegWeights, regularizer_terms, spatial_noise
 from .schedules import lr_schedules, set_lr
 
@@ -338,8 +339,8 @@ class PPO(Algorithm):
         for p, g in zip(self._params, torch.autograd.grad(total, self._params, allow_unused=True)):
             p.grad = g
         for a in self.agents:
-            torch.nn.utils.clip_grad_norm_(self._actor_params[a], self.grad_clip)
-            torch.nn.utils.clip_grad_norm_(self._critic_params[a], self.grad_clip)
+            clip_grad_norm(self._actor_params[a], self.grad_clip)
+            clip_grad_norm(self._critic_params[a], self.grad_clip)
             self.actor_opt[a].step()
             self.critic_opt[a].step()
         self.grad_steps += 1

@@ -51,13 +51,14 @@ Replay: buffer.ReplayBuffer (``buffer_size`` 1e6 rows, ``batch_size`` 256).
 """
 from __future__ import annotations
 
-import copy
 import math
 
 import numpy as np
 import torch
 
-from .base import OffPolicyAlgorithm, ProblemSpec, build_twin_q_critics, make_adamw, random_actions, register_algorithm
+from .base import (OffPolicyAlgorithm, ProblemSpec, build_twin_q_critics, frozen_copy, make_adamw, random_actions,
+                   register_algorithm)
+from .optim import clip_grad_norm, clip_member_groups
 from .buffer import Batch
 from .regularizers import RegWeights, regularizer_terms, spatial_noise
 from .schedules import lr_schedules, set_lr
@@ -100,7 +101,8 @@ class SAC(OffPolicyAlgorithm):
         actors, critics, self.centralised = build_sac_networks(problem, c, seed)
         self.actor = {a: m.to(self.device) for a, m in actors.items()}
         self.critics = [(m.to(self.device), members) for m, members in critics]
-        self.critic_targets = [_frozen_copy(m) for m, _ in self.critics]
+        self.critic_targets = [frozen_copy(m) for m, _ in self.critics]
+        self._keep_weight_cache(self.critic_targets)
         self.actor_opt = {a: make_adamw(m.parameters(), c.actor_lr, c.weight_decay) for a, m in self.actor.items()}
         self.critic_opt = [make_adamw(m.parameters(), c.critic_lr, c.weight_decay) for m, _ in self.critics]
 
@@ -219,7 +221,7 @@ class SAC(OffPolicyAlgorithm):
             q = net(*self._critic_inputs(members, batch.obs, batch.act))
             per_member = (q - y).pow(2).mean(dim=1)   # sum of members' MSEs: each gets its own gradient
             _set_grads(per_member.sum(), params)
-            _clip_member_groups(params, [m for _, m in members], self.grad_clip)
+            clip_member_groups(params, [m for _, m in members], self.grad_clip)
             opt.step()
             pm = per_member.detach()
             for agent, (m1, m2) in members:
@@ -277,7 +279,7 @@ class SAC(OffPolicyAlgorithm):
         _set_grads(sum(losses.values()), self._all_actor_params)
         for a in self.agents:
             set_lr(self.actor_opt[a], alr)
-            torch.nn.utils.clip_grad_norm_(self._actor_params[a], self.grad_clip)
+            clip_grad_norm(self._actor_params[a], self.grad_clip)
             self.actor_opt[a].step()
             logs[f"actor_loss/{a}"] = float(losses[a].detach())
             logs[f"entropy/{a}"] = float(-logp[a].mean())
@@ -332,31 +334,3 @@ def _set_grads(loss: torch.Tensor, params: list) -> None:
     """p.grad = d loss / d p for ``params`` only (nothing else accumulates a gradient)."""
     for p, g in zip(params, torch.autograd.grad(loss, params, allow_unused=True)):
         p.grad = g
-
-
-def _frozen_copy(m: torch.nn.Module) -> torch.nn.Module:
-    t = copy.deepcopy(m)
-    t.requires_grad_(False)
-    return t
-
-
-def _clip_member_groups(params: list, groups: list, max_norm: float) -> None:
-    """Grad-norm clip per group of ensemble members (a group = one agent's twin critics).
-
-    Ensemble parameters are stacked along dim 0 (nets contract), so member m's gradient is
-    ``p.grad[m]``; clipping each group by its own norm equals clipping K separate critics.
-    """
-    params = [p for p in params if p.grad is not None]
-    if len(groups) == 1:
-        torch.nn.utils.clip_grad_norm_(params, max_norm)
-        return
-    E = 2 * len(groups)
-    if not all(p.dim() >= 1 and p.shape[0] == E for p in params):
-        raise ValueError(f"stacked critic parameters must all have a leading ensemble axis of {E}")
-    sq = sum(p.grad.pow(2).reshape(E, -1).sum(1) for p in params)  # (E,)
-    scale = torch.ones(E, dtype=sq.dtype, device=sq.device)
-    for g in groups:
-        idx = list(g)
-        scale[idx] = torch.clamp(max_norm / (sq[idx].sum().sqrt() + 1e-6), max=1.0)
-    for p in params:
-        p.grad.mul_(scale.view(E, *([1] * (p.dim() - 1))).to(p.grad.dtype))

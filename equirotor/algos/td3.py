@@ -34,13 +34,15 @@ gradient step, grad-norm clip ``grad_clip`` per agent's parameters.
 """
 from __future__ import annotations
 
-import copy
+import functools
 
 import numpy as np
 import torch
 
 from ..envs.layout import act_layout
-from .base import OffPolicyAlgorithm, ProblemSpec, build_twin_q_critics, make_adamw, random_actions, register_algorithm
+from .base import (OffPolicyAlgorithm, ProblemSpec, build_twin_q_critics, frozen_copy, make_adamw, random_actions,
+                   register_algorithm)
+from .optim import clip_grad_norm, clip_member_groups
 from .buffer import Batch
 from .regularizers import RegWeights, regularized_actions
 from .schedules import exploration_noise, lr_schedules, set_lr
@@ -48,25 +50,36 @@ from .schedules import exploration_noise, lr_schedules, set_lr
 __all__ = ["TD3", "clip_action", "build_networks"]
 
 
-def _vec_slices(agent: str) -> tuple[list, torch.Tensor]:
+@functools.lru_cache(maxsize=None)
+def _clip_plan(agent: str) -> tuple:
+    """((is_vec, start, stop), ...) covering the action of ``agent`` in order, scalar runs merged."""
     lay = act_layout(agent)
-    vec = [slice(s, s + 3) for s in lay.vec_starts()]
-    other = torch.as_tensor(~lay.kind_mask("vec"))
-    return vec, other
+    plan = []
+    for f in lay.fields:
+        sl = lay.slice(f.name)
+        vec = f.kind == "vec"
+        if not vec and plan and not plan[-1][0]:
+            plan[-1] = (False, plan[-1][1], sl.stop)
+        else:
+            plan.append((vec, sl.start, sl.stop))
+    return tuple(plan)
 
 
 def clip_action(agent: str, a: torch.Tensor, bound: float = 1.0) -> torch.Tensor:
     """Clip (B, act_dim) actions of ``agent``: "vec" fields radially to norm <= bound, others to
     [-bound, bound] per component (equivariant: commutes with rotations of vec fields and sign flips)."""
-    vec, other = _vec_slices(agent)
-    if not vec:
+    plan = _clip_plan(agent)
+    if len(plan) == 1 and not plan[0][0]:
         return a.clamp(-bound, bound)
-    out = a.clamp(-bound, bound)
-    for s in vec:
-        v = a[:, s]
-        n = v.norm(dim=1, keepdim=True)
-        out[:, s] = v * torch.clamp(bound / n.clamp_min(1e-12), max=1.0)
-    return out
+    out = []
+    for vec, lo, hi in plan:
+        v = a[:, lo:hi]
+        if vec:
+            n = v.norm(dim=1, keepdim=True)
+            out.append(v * torch.clamp(bound / n.clamp_min(1e-12), max=1.0))
+        else:
+            out.append(v.clamp(-bound, bound))
+    return torch.cat(out, 1)
 
 
 def build_networks(problem: ProblemSpec, config, seed: int):
@@ -102,9 +115,10 @@ class TD3(OffPolicyAlgorithm):
 
         actors, critics, self.centralised = build_networks(problem, c, seed)
         self.actor = {a: m.to(self.device) for a, m in actors.items()}
-        self.actor_target = {a: _frozen_copy(m) for a, m in self.actor.items()}
+        self.actor_target = {a: frozen_copy(m) for a, m in self.actor.items()}
         self.critics = [(m.to(self.device), members) for m, members in critics]
-        self.critic_targets = [_frozen_copy(m) for m, _ in self.critics]
+        self.critic_targets = [frozen_copy(m) for m, _ in self.critics]
+        self._keep_weight_cache([*self.actor_target.values(), *self.critic_targets])
         # one AdamW over all actors (elementwise, same lr: identical to one per actor, one step call) and
         # one per critic module; the grad-norm clip is per agent (actor) / per agent's members (critic)
         self.actor_opt = make_adamw([p for a in self.agents for p in self.actor[a].parameters()], c.actor_lr,
@@ -175,7 +189,7 @@ class TD3(OffPolicyAlgorithm):
             loss = per_member.sum()
             opt.zero_grad(set_to_none=True)
             loss.backward()
-            _clip_member_groups(params, [m for _, m in members], self.grad_clip)
+            clip_member_groups(params, [m for _, m in members], self.grad_clip)
             opt.step()
             if log:
                 pm = per_member.detach().view(-1, 2).mean(1).tolist()
@@ -229,7 +243,7 @@ class TD3(OffPolicyAlgorithm):
         # gradients w.r.t. the actors only: the critics' .grad stay untouched (and are not computed)
         total.backward(inputs=self._all_actor_params)
         for a in self.agents:
-            torch.nn.utils.clip_grad_norm_(self._actor_params[a], self.grad_clip, foreach=True)
+            clip_grad_norm(self._actor_params[a], self.grad_clip)
             logs[f"actor_loss/{a}"] = float(losses[a].detach())
         set_lr(self.actor_opt, alr)
         self.actor_opt.step()
@@ -280,34 +294,3 @@ def net_ensemble(members) -> int:
     return 2 * len(members)
 
 
-def _frozen_copy(m: torch.nn.Module) -> torch.nn.Module:
-    t = copy.deepcopy(m)
-    t.requires_grad_(False)
-    return t
-
-
-def _clip_member_groups(all_params: list, groups: list, max_norm: float) -> None:
-    """Grad-norm clip per group of ensemble members (each group = one agent's twin critics).
-
-    Ensemble parameters are stacked along dim 0 (nets contract), so a member's gradient is the
-    slice ``p.grad[m]``; clipping each group by its own norm equals clipping K separate critics.
-    Falls back to one global clip when a parameter has no ensemble axis or only one group exists.
-    Groups are the consecutive twin pairs (0, 1), (2, 3), ... (how build_networks stacks them).
-    """
-    params = [p for p in all_params if p.grad is not None]
-    if len(groups) == 1:
-        torch.nn.utils.clip_grad_norm_(params, max_norm, foreach=True)
-        return
-    E = 2 * len(groups)
-    if [tuple(g) for g in groups] != [(2 * i, 2 * i + 1) for i in range(len(groups))]:
-        raise ValueError(f"critic member groups must be consecutive twin pairs, got {groups}")
-    if not all(p.dim() >= 1 and p.shape[0] == E for p in params):
-        torch.nn.utils.clip_grad_norm_(params, max_norm, foreach=True)
-        return
-    sq = torch.cat([p.grad.reshape(E, -1) for p in params], dim=1).pow(2).sum(1)  # (E,) per member
-    norms = sq.view(len(groups), 2).sum(1).sqrt()                                   # per agent (twin pair)
-    scale = torch.clamp(max_norm / (norms + 1e-6), max=1.0)
-    if bool((scale < 1.0).any()):
-        s = scale.repeat_interleave(2).to(params[0].grad.dtype)
-        for p in params:
-            p.grad.mul_(s.view(E, *([1] * (p.dim() - 1))))

@@ -258,9 +258,12 @@ class Trainer:
     # ---- evaluation ----------------------------------------------------------------------------
     def evaluate(self):
         from ..evaluation.curves import evaluate_benchmark
+        from ..nets import cached_weights
 
-        return evaluate_benchmark(lambda o: self.algo.act(o, explore=False), self.eval_env,
-                                  steps=self.config.eval_steps, seed=self.config.eval_seed)
+        # the actors are fixed during an evaluation: EMLP actors build their fused weights once
+        with cached_weights(*self.algo.actors().values()):
+            return evaluate_benchmark(lambda o: self.algo.act(o, explore=False), self.eval_env,
+                                      steps=self.config.eval_steps, seed=self.config.eval_seed)
 
     # ---- main loop -----------------------------------------------------------------------------
     def run(self, stop_at: int | None = None, target_benchmark: float | None = None) -> TrainResult:

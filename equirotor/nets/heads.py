@@ -66,16 +66,30 @@ def _common_lead(a: torch.Tensor, b: torch.Tensor):
 class _Head(nn.Module):
     def __init__(self, trunk: nn.Module, obs_layout: Layout, group: str, ensemble: int | None):
         super().__init__()
+        self._param_dtype = False  # unknown
         check_group(group)
         self.trunk, self.obs_layout, self.group = trunk, obs_layout, group
         self.ensemble = check_ensemble(ensemble)
 
     def _check(self, x: torch.Tensor, dim: int, name: str) -> None:
         check_input(x, dim, self.ensemble, name)
-        p = next(self.parameters(), None)
-        if p is not None and x.dtype != p.dtype:
-            raise ValueError(f"{name} has dtype {x.dtype} but the network's parameters are {p.dtype}; "
+        dt = self._param_dtype
+        if dt is False:  # walking the module tree costs more than these small forwards: cached
+            p = next(self.parameters(), None)
+            dt = self._param_dtype = None if p is None else p.dtype
+        if dt is not None and x.dtype != dt:
+            raise ValueError(f"{name} has dtype {x.dtype} but the network's parameters are {dt}; "
                              f"convert one of them (tensor.to(dtype) or net.to(dtype))")
+
+    # the cached parameter dtype is forgotten whenever parameters may have been converted / replaced
+    def _apply(self, fn, recurse=True):
+        out = super()._apply(fn, recurse)
+        self._param_dtype = False  # unknown
+        return out
+
+    def _load_from_state_dict(self, *args, **kwargs):
+        super()._load_from_state_dict(*args, **kwargs)
+        self._param_dtype = False  # unknown
 
 
 class Actor(_Head):

@@ -56,4 +56,10 @@ class MLP(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         check_input(x, self.in_dim, self.ensemble)
-        return self.layers(x)
+        # The layers' forward() is called directly: at these widths the per-module call machinery
+        # of nn.Sequential (hook checks, dispatch) costs as much as the matmuls (the modules carry
+        # no hooks; forward hooks registered on the inner layers are not run).
+        layers = self.layers._modules.values()
+        for layer in layers:
+            x = layer.forward(x)
+        return x
