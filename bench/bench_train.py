@@ -57,6 +57,8 @@ def throughput(algo: str, framework: str, family: str, steps: int, num_envs: int
 
     run(max(1, 1024 // num_envs))  # past learning_starts, JIT / first-call costs paid
     g0, w0, c0 = a.grad_steps, time.perf_counter(), time.process_time()
+    if not a.off_policy:  # on-policy: measure whole rollouts (collection + the epochs over them)
+        steps = max(steps, 2 * cfg.ppo.horizon)
     k = max(1, steps // num_envs)
     run(k)
     w, c = time.perf_counter() - w0, time.process_time() - c0

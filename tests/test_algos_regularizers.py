@@ -28,6 +28,32 @@ def test_terms_match_a_hand_computation(rng):
     assert float(t["magnitude"]) == pytest.approx(np.mean(np.sum((A - H) ** 2, axis=1)))
 
 
+def test_mean_reduction_is_the_reference_codes_mse(rng):
+    """reduction="mean" (the paper's reference code, F.mse_loss) = the SPEC sum over components / act_dim."""
+    a, an, az = (torch.tensor(rng.uniform(-1, 1, (6, 4)), dtype=torch.float64) for _ in range(3))
+    hov = torch.tensor([-0.14, 0, 0, 0], dtype=torch.float64)
+    s, m = regularizer_terms(a, an, az, hov), regularizer_terms(a, an, az, hov, "mean")
+    for k in s:
+        assert float(m[k]) == pytest.approx(float(s[k]) / 4)
+    assert float(m["magnitude"]) == pytest.approx(float(torch.nn.functional.mse_loss(a, hov.expand_as(a))))
+    lin = torch.nn.Linear(3, 4).double()
+    obs, nxt = (torch.tensor(rng.uniform(-1, 1, (6, 3))) for _ in range(2))
+    ws, wm = RegWeights(), RegWeights(reduction="mean")
+    _, rs, _ = regularized_actions(lin, obs, nxt, hov, ws, torch.Generator().manual_seed(1))
+    _, rm, _ = regularized_actions(lin, obs, nxt, hov, wm, torch.Generator().manual_seed(1))
+    assert float(rm.detach()) == pytest.approx(float(rs.detach()) / 4)
+    with pytest.raises(ValueError, match="reduction"):
+        RegWeights(reduction="max")
+
+
+def test_reg_reduction_config_is_validated():
+    from equirotor.algos.config import ConfigError
+
+    assert make_config("mod-emlp", overrides=["reg_reduction=mean"]).reg_reduction == "mean"
+    with pytest.raises(ConfigError, match="reg_reduction"):
+        make_config("mod-emlp", overrides=["reg_reduction=median"])
+
+
 def test_regularized_actions_draws_noise_per_sample_on_the_observation():
     torch.manual_seed(0)
     lin = torch.nn.Linear(3, 2).double()

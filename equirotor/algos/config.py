@@ -166,7 +166,9 @@ class TrainConfig:
         grad_clip: global grad-norm clip; weight_decay: AdamW decoupled weight decay (PyTorch's
         default 0.01; PPO uses ppo.l2 instead).
     Policy regularisation (SPEC section 7; see regularizers.py): reg_temporal (lambda_T),
-        reg_spatial (lambda_S) with observation noise std reg_spatial_std, reg_magnitude (lambda_M).
+        reg_spatial (lambda_S) with observation noise std reg_spatial_std, reg_magnitude (lambda_M);
+        reg_reduction "sum" (squared norm over the action's components, SPEC) or "mean" (the
+        paper's reference code: mean square, i.e. divided by act_dim).
     Evaluation / logging (SPEC section 8):
         eval_every env steps; eval_episodes run as one batched eval env for eval_steps steps
         (None = the env's evaluation length, 1000 steps = 5 s; shorter only for quick tests);
@@ -209,6 +211,7 @@ class TrainConfig:
     reg_spatial: float = 0.3
     reg_spatial_std: float = 0.05
     reg_magnitude: float = 0.6
+    reg_reduction: str = "sum"
     eval_every: int = 2_000
     eval_episodes: int = 10
     eval_steps: Optional[int] = None
@@ -269,6 +272,7 @@ class TrainConfig:
         _need(self.lr_restart_period is None or (isinstance(self.lr_restart_period, int) and self.lr_restart_period >= 1),
               "lr_restart_period", "None or an int >= 1", self.lr_restart_period)
         _need(isinstance(self.grad_clip, (int, float)) and self.grad_clip > 0, "grad_clip", "> 0", self.grad_clip)
+        _need(self.reg_reduction in ("sum", "mean"), "reg_reduction", "'sum' or 'mean'", self.reg_reduction)
         for name in ("weight_decay", "reg_temporal", "reg_spatial", "reg_spatial_std", "reg_magnitude"):
             v = getattr(self, name)
             _need(isinstance(v, (int, float)) and 0 <= v <= 10, name, "in [0, 10]", v)

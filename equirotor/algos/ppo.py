@@ -301,7 +301,7 @@ class PPO(Algorithm):
             eps = spatial_noise(o, self.reg.spatial_std, self.torch_gen)
             mu, log_std = actor.distribution(torch.cat([o, data["next_obs"][a][idx], o + eps], 0))
             mean = actor.squash(mu)
-            terms = regularizer_terms(mean[:B], mean[B:2 * B], mean[2 * B:], self.hover[a])
+            terms = regularizer_terms(mean[:B], mean[B:2 * B], mean[2 * B:], self.hover[a], self.reg.reduction)
             reg = (self.reg.temporal * terms["temporal"] + self.reg.spatial * terms["spatial"]
                    + self.reg.magnitude * terms["magnitude"])
             logp = squashed_log_prob(actor.squash, data["u"][a][idx], mu[:B], log_std[:B])

@@ -8,9 +8,11 @@ stochastic actor the caller passes the policy function it regularises, e.g. the 
     L_M = (1/B) sum_b || pi(s_b) - a_hover ||^2                           magnitude (towards hover)
     L_reg = lambda_T L_T + lambda_S L_S + lambda_M L_M,   lambda = (0.4, 0.3, 0.6)
 
-|| . ||^2 is the squared Euclidean norm over the action's components (summed, not averaged, over
-act_dim, as SPEC writes it; the reference code's ``F.mse_loss`` would average over act_dim too, i.e.
-divide each term by act_dim). eps_b is drawn independently per sample and per observation
+|| . ||^2 is the squared Euclidean norm over the action's components (``reduction="sum"``, the
+default: summed, not averaged, over act_dim, as SPEC writes it). ``reduction="mean"`` is the paper's
+reference code (``F.mse_loss``: averaged over act_dim too, i.e. each term divided by act_dim; for the
+4-D mono and translational actions the regularisation is then 4x weaker, the 1-D yaw action's is
+unchanged). eps_b is drawn independently per sample and per observation
 coordinate, in normalised observation units, on the observation (not the action). Gradients flow
 through every pi(.) evaluation (pi(s'), pi(s + eps) included). s' is the true successor (the last
 observation of an ended episode, not the reset one). a_hover is the normalised action that commands
@@ -24,7 +26,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-__all__ = ["RegWeights", "regularizer_terms", "regularized_actions", "spatial_noise", "hover_action_from_env",
+REDUCTIONS = ("sum", "mean")
+
+__all__ = ["REDUCTIONS", "RegWeights", "regularizer_terms", "regularized_actions", "spatial_noise", "hover_action_from_env",
            "hover_action"]
 
 
@@ -36,10 +40,16 @@ class RegWeights:
     spatial: float = 0.3
     magnitude: float = 0.6
     spatial_std: float = 0.05
+    reduction: str = "sum"
+
+    def __post_init__(self):
+        if self.reduction not in REDUCTIONS:
+            raise ValueError(f"RegWeights.reduction must be one of {REDUCTIONS}, got {self.reduction!r}")
 
     @classmethod
     def from_config(cls, config) -> "RegWeights":
-        return cls(config.reg_temporal, config.reg_spatial, config.reg_magnitude, config.reg_spatial_std)
+        return cls(config.reg_temporal, config.reg_spatial, config.reg_magnitude, config.reg_spatial_std,
+                   config.reg_reduction)
 
 
 def spatial_noise(obs: torch.Tensor, std: float, generator: torch.Generator) -> torch.Tensor:
@@ -48,17 +58,19 @@ def spatial_noise(obs: torch.Tensor, std: float, generator: torch.Generator) -> 
     return eps.to(obs.device) * std
 
 
-def _sqnorm_mean(d: torch.Tensor) -> torch.Tensor:
-    return d.pow(2).sum(dim=-1).mean()
+def _sqnorm_mean(d: torch.Tensor, reduction: str = "sum") -> torch.Tensor:
+    """Batch mean of ||d_b||^2 ("sum" over components) or of the components' mean square ("mean")."""
+    return d.pow(2).mean() if reduction == "mean" else d.pow(2).sum(dim=-1).mean()
 
 
-def regularizer_terms(a: torch.Tensor, a_next: torch.Tensor, a_noisy: torch.Tensor, hover: torch.Tensor) -> dict:
+def regularizer_terms(a: torch.Tensor, a_next: torch.Tensor, a_noisy: torch.Tensor, hover: torch.Tensor,
+                      reduction: str = "sum") -> dict:
     """The three unweighted terms L_T, L_S, L_M (each a scalar tensor); a, a_next, a_noisy (B, act_dim),
-    hover (act_dim,)."""
+    hover (act_dim,); ``reduction`` as in :class:`RegWeights`."""
     return {
-        "temporal": _sqnorm_mean(a - a_next),
-        "spatial": _sqnorm_mean(a - a_noisy),
-        "magnitude": _sqnorm_mean(a - hover),
+        "temporal": _sqnorm_mean(a - a_next, reduction),
+        "spatial": _sqnorm_mean(a - a_noisy, reduction),
+        "magnitude": _sqnorm_mean(a - hover, reduction),
     }
 
 
@@ -88,15 +100,15 @@ def regularized_actions(policy, obs: torch.Tensor, next_obs: torch.Tensor, hover
     zero = a.new_zeros(())
     terms = {}
     if weights.temporal:
-        terms["temporal"] = _sqnorm_mean(a - out[k * B:(k + 1) * B])
+        terms["temporal"] = _sqnorm_mean(a - out[k * B:(k + 1) * B], weights.reduction)
         k += 1
     else:
         terms["temporal"] = zero
     if weights.spatial:
-        terms["spatial"] = _sqnorm_mean(a - out[k * B:(k + 1) * B])
+        terms["spatial"] = _sqnorm_mean(a - out[k * B:(k + 1) * B], weights.reduction)
     else:
         terms["spatial"] = zero
-    terms["magnitude"] = _sqnorm_mean(a - hover) if weights.magnitude else zero
+    terms["magnitude"] = _sqnorm_mean(a - hover, weights.reduction) if weights.magnitude else zero
     reg = (weights.temporal * terms["temporal"] + weights.spatial * terms["spatial"]
            + weights.magnitude * terms["magnitude"])
     return a, reg, {k_: float(v.detach()) for k_, v in terms.items()}

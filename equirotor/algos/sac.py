@@ -248,7 +248,7 @@ class SAC(OffPolicyAlgorithm):
             mu, ls = dists[a]
             new_act[a], logp[a] = self._sample(a, mu[:B], ls[:B])
             mean = self.actor[a].squash(mu)   # deterministic actions at o, o', o + eps
-            terms = regularizer_terms(mean[:B], mean[B:2 * B], mean[2 * B:], self.hover[a])
+            terms = regularizer_terms(mean[:B], mean[B:2 * B], mean[2 * B:], self.hover[a], self.reg.reduction)
             regs[a] = (self.reg.temporal * terms["temporal"] + self.reg.spatial * terms["spatial"]
                        + self.reg.magnitude * terms["magnitude"])
             for k, v in terms.items():
