@@ -9,7 +9,7 @@
    idle core; on a shared machine the wall rate is lower) and the ratio to TD3 mod-mlp.
 2. Time-to-policy: wall time and env steps until an evaluation (SPEC 8, 10 episodes) reaches a
    benchmark of 0.9 on stabilise (TD3, the TrainConfig defaults = SPEC 7; ``--quick`` adds the QUICK
-   deviation tau = 0.05 of ``equirotor.algos.config``):
+   deviations of ``equirotor.algos.config``: tau = 0.05, mean-square regularisers):
        python bench/bench_train.py time-to-policy [--presets mod-emlp mono-mlp] [--max-steps 300000]
        [--quick] [--target 0.9] [--seeds 0 1 2] [--set key=value ...]
    Also printed: the best benchmark reached and when, if the target was not.
@@ -128,7 +128,7 @@ def main(argv=None):
     q.add_argument("--target", type=float, default=0.9)
     q.add_argument("--max-steps", type=int, default=300_000)
     q.add_argument("--seeds", type=int, nargs="+", default=[0])
-    q.add_argument("--quick", action="store_true", help="add the QUICK overrides (td3.tau=0.05)")
+    q.add_argument("--quick", action="store_true", help="add the QUICK overrides (equirotor.algos.config.QUICK)")
     q.add_argument("--set", action="append", default=[])
     q.set_defaults(func=cmd_time_to_policy)
     args = p.parse_args(argv)

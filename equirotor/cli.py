@@ -175,8 +175,9 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field, e.g. --set td3.policy_delay=2 --set batch_size=128")
     p.add_argument("--quick", action="store_true",
-                   help="quick-training deviation from SPEC 7: TD3 target rate tau 0.05 instead of 0.005 "
-                   "(equirotor.algos.config.QUICK; ~10x fewer steps to a good policy)")
+                   help="quick-training deviations from SPEC 7: TD3 target rate tau 0.05 instead of 0.005 and "
+                   "the reference code's mean-square policy regularisers (equirotor.algos.config.QUICK; "
+                   "~10x fewer steps to a good policy)")
     p.add_argument("--demo", action="store_true",
                    help="the README's first command: a short mod-emlp TD3 run with --quick, then --fly figure8")
     p.add_argument("--fly", nargs="?", const="figure8", default=None, metavar="TRAJECTORY",

@@ -312,13 +312,18 @@ class TrainConfig:
 
 _SUB = {"td3": TD3Config, "sac": SACConfig, "ppo": PPOConfig}
 
-# Quick training (a documented deviation from SPEC 7, used by the demo, the learning test and the
-# time-to-policy benchmark): TD3's target networks follow 10x faster, tau = 0.05 instead of 0.005.
-# Measured (bench/bench_train.py): with tau = 0.005 the critics need ~100k gradient steps before the
-# values have propagated over the gamma = 0.99 horizon (target time constant policy_delay / tau = 600
-# gradient steps) and mod-mlp first reaches benchmark 0.9 after ~140k env steps; with tau = 0.05
-# mod-emlp passes 0.89 after ~16k env steps. Everything else keeps the SPEC values.
-QUICK = ("td3.tau=0.05",)
+# Quick training (documented deviations from SPEC 7, used by the demo, the learning test and the
+# time-to-policy benchmark; measured with bench/bench_train.py and recorded in docs/design.md):
+# * td3.tau = 0.05 instead of 0.005: TD3's target networks follow 10x faster. With tau = 0.005 the
+#   critics need ~100k gradient steps before the values have propagated over the gamma = 0.99
+#   horizon (target time constant policy_delay / tau = 600 gradient steps): mod-emlp is still at
+#   benchmark 0.15-0.19 after 22k-26k env steps (seed 0), mod-mlp first reaches 0.9 after ~140k.
+#   tau = 0.02 was at 0.50 after 20k.
+# * reg_reduction = "mean": the policy regularisers as the paper's reference code computes them
+#   (F.mse_loss, mean over the action's components) instead of SPEC's squared norm, which makes them
+#   act_dim = 4 times stronger on the translational action. With the sum, mod-emlp seed 2 never
+#   stopped crashing within 36k env steps; with the mean it passed 0.9 after 18k.
+QUICK = ("td3.tau=0.05", "reg_reduction=mean")
 
 # The README's first command (``equirotor train --demo``): a short mod-emlp TD3 run with QUICK,
 # then the figure-eight flight test beside the geometric controller.
