@@ -119,8 +119,9 @@ def clip_member_groups(params, groups, max_norm: float) -> None:
     params = [p for p in params if p.grad is not None]
     if not all(p.dim() >= 1 and p.shape[0] == E for p in params):
         raise ValueError(f"stacked critic parameters must all have a leading ensemble axis of {E}")
-    sq = torch.cat([p.grad.reshape(E, -1) for p in params], dim=1).pow(2).sum(1)  # (E,) per member
-    norms = sq.view(len(groups), 2).sum(1).sqrt()                                   # per twin pair
+    # rows 2i, 2i+1 of the (E, M) member-major gradient matrix are agent i's twins: one row per pair
+    flat = torch.cat([p.grad.reshape(E, -1) for p in params], dim=1).view(len(groups), -1)
+    norms = torch.linalg.vector_norm(flat, dim=1)
     scale = torch.clamp(max_norm / (norms + 1e-6), max=1.0)
     if bool((scale < 1.0).any()):  # rare at grad_clip = 100: skip the multiplications otherwise
         s = scale.repeat_interleave(2).to(params[0].grad.dtype)
