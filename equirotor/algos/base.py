@@ -41,6 +41,7 @@ Conventions shared by all algorithms:
 from __future__ import annotations
 
 import abc
+import contextlib
 import copy
 from dataclasses import dataclass
 from fractions import Fraction
@@ -49,10 +50,13 @@ from typing import ClassVar, Mapping
 import numpy as np
 import torch
 
+from .optim import make_adamw
+
 __all__ = [
     "ProblemSpec", "Algorithm", "UpdateCredit", "register_algorithm", "get_algorithm",
     "build_algorithm", "algorithm_names", "numpy_rng_state", "set_numpy_rng_state", "random_actions",
-    "build_twin_q_critics", "OffPolicyAlgorithm", "make_adamw", "frozen_copy",
+    "build_twin_q_critics", "OffPolicyAlgorithm", "make_adamw", "frozen_copy", "seeded_init",
+    "centralised_critics",
 ]
 
 FRAMEWORK_AGENTS = {"mono": ("mono",), "mod": ("trans", "yaw")}
@@ -367,13 +371,27 @@ def random_actions(agent: str, n: int, gen: torch.Generator) -> torch.Tensor:
     return a
 
 
+@contextlib.contextmanager
+def seeded_init(seed: int):
+    """Build networks inside this: the global torch RNG is forked and seeded, so initialisation depends
+    on ``seed`` only and the caller's global RNG is left untouched."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        yield
+
+
+def centralised_critics(problem: "ProblemSpec", config) -> bool:
+    """Whether critics see the joint observation (and action): always for mono, CTDE for mod."""
+    return problem.framework == "mono" or bool(config.ctde)
+
+
 def build_twin_q_critics(problem: "ProblemSpec", config, centralised: bool, stack: bool = True):
     """Twin Q critics of every agent as ``[(module, [(agent, (member_1, member_2))])]``.
 
     Centralised critics of all K agents see the same joint (obs, act), so with ``stack`` they are one
     ensemble of 2K members (agent i owns members 2i, 2i+1): one batched matmul instead of K.
     Otherwise each agent gets its own twin ensemble (centralised or local inputs). Draws from the
-    global torch RNG: call it inside the caller's seeded ``fork_rng``.
+    global torch RNG: call it inside :func:`seeded_init`.
     """
     from ..nets import build_critic
 
@@ -408,16 +426,17 @@ class OffPolicyAlgorithm(Algorithm):
         self.credit = UpdateCredit(config.updates_per_step)
         self._counted = 0          # env steps already converted into update credit
 
-    def _keep_weight_cache(self, modules) -> None:
-        """Keep :func:`equirotor.nets.cached_weights` open on ``modules`` (target networks) for the
-        algorithm's lifetime: EMLP targets rebuild their fused weights only after Polyak averaging or a
-        load changed them (version checked), not at every target evaluation. No-op for other families."""
-        import contextlib
+    def _init_critics(self, critics, config, cached_targets=()) -> None:
+        """Critic modules (on the device), their frozen targets and one AdamW per module. The targets
+        and ``cached_targets`` (e.g. TD3's target actors) keep their EMLP fused weights cached for
+        the algorithm's lifetime: rebuilt only after Polyak averaging or a load changed them (version
+        checked), not at every target evaluation (a no-op for the other families)."""
+        from ..nets import keep_cached_weights
 
-        from ..nets import cached_weights
-
-        self._weight_cache = contextlib.ExitStack()
-        self._weight_cache.enter_context(cached_weights(*modules))
+        self.critics = [(m.to(self.device), members) for m, members in critics]
+        self.critic_targets = [frozen_copy(m) for m, _ in self.critics]
+        self._weight_cache = keep_cached_weights(*cached_targets, *self.critic_targets)
+        self.critic_opt = [make_adamw(m.parameters(), config.critic_lr, config.weight_decay) for m, _ in self.critics]
 
     def record(self, obs, actions, rewards, next_obs, terminated, truncated) -> None:
         self.buffer.add(obs, actions, rewards, next_obs, terminated, truncated)
@@ -449,13 +468,6 @@ class OffPolicyAlgorithm(Algorithm):
             return self._joint(obs), self._joint(act)
         a = members[0][0]
         return obs[a], act[a]
-
-
-def make_adamw(params, lr: float, weight_decay: float):
-    """AdamW (SPEC 7) stepped with one fused kernel call (:class:`equirotor.algos.optim.AdamW`)."""
-    from .optim import make_adamw as _make
-
-    return _make(params, lr, weight_decay)
 
 
 def frozen_copy(m: torch.nn.Module) -> torch.nn.Module:

@@ -52,20 +52,19 @@ class AdamW:
         if lr is not None:
             group["lr"] = lr
         grads = [p.grad for p in self.params]
-        if self._lists is None or not self.fused or any(g is None for g in grads):
+        if self._lists is not None and self.fused and all(g is not None for g in grads):
+            exp_avgs, exp_avg_sqs, steps = self._lists
+            torch._foreach_add_(steps, 1)
+            torch._fused_adamw_(self.params, grads, exp_avgs, exp_avg_sqs, [], steps, amsgrad=False,
+                                lr=group["lr"], beta1=group["betas"][0], beta2=group["betas"][1],
+                                weight_decay=group["weight_decay"], eps=group["eps"], maximize=False,
+                                grad_scale=None, found_inf=None)
+        else:  # the first step (torch creates the state), the foreach fallback, or missing gradients
             self.opt.step()
             self._collect()
-            torch.autograd.graph.increment_version([p for p, g in zip(self.params, grads) if g is not None])
-            return
-        exp_avgs, exp_avg_sqs, steps = self._lists
-        torch._foreach_add_(steps, 1)
-        torch._fused_adamw_(self.params, grads, exp_avgs, exp_avg_sqs, [], steps, amsgrad=False,
-                            lr=group["lr"], beta1=group["betas"][0], beta2=group["betas"][1],
-                            weight_decay=group["weight_decay"], eps=group["eps"], maximize=False,
-                            grad_scale=None, found_inf=None)
         # the fused kernel writes the parameters without bumping their version counters (torch's
         # own fused step does not either); caches keyed on versions (nets.cached_weights) rely on it
-        torch.autograd.graph.increment_version(self.params)
+        torch.autograd.graph.increment_version([p for p, g in zip(self.params, grads) if g is not None])
 
     def _collect(self) -> None:
         st = self.opt.state

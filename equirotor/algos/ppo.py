@@ -56,7 +56,7 @@ import math
 import numpy as np
 import torch
 
-from .base import Algorithm, ProblemSpec, make_adamw, register_algorithm
+from .base import Algorithm, ProblemSpec, centralised_critics, make_adamw, register_algorithm, seeded_init
 from .optim import clip_grad_norm
 from .regularizers import RegWeights, regularizer_terms, spatial_noise
 from .schedules import lr_schedules, set_lr
@@ -113,9 +113,8 @@ def build_ppo_networks(problem: ProblemSpec, config, seed: int):
     from ..nets import build_critic, build_stochastic_actor
 
     fw, fam = problem.framework, config.net
-    centralised = fw == "mono" or config.ctde
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
+    centralised = centralised_critics(problem, config)
+    with seeded_init(seed):
         actors = {a: build_stochastic_actor(fw, a, fam, hidden=config.actor_hidden, state_dependent_std=False)
                   for a in problem.agents}
         critics = {a: build_critic(fw, fam, agent=a, kind="v", centralised=centralised, ensemble=None,

@@ -56,8 +56,8 @@ import math
 import numpy as np
 import torch
 
-from .base import (OffPolicyAlgorithm, ProblemSpec, build_twin_q_critics, frozen_copy, make_adamw, random_actions,
-                   register_algorithm)
+from .base import (OffPolicyAlgorithm, ProblemSpec, build_twin_q_critics, centralised_critics, make_adamw,
+                   random_actions, register_algorithm, seeded_init)
 from .optim import clip_grad_norm, clip_member_groups
 from .buffer import Batch
 from .regularizers import RegWeights, regularizer_terms, spatial_noise
@@ -77,9 +77,8 @@ def build_sac_networks(problem: ProblemSpec, config, seed: int):
     from ..nets import build_stochastic_actor
 
     fw, fam = problem.framework, config.net
-    centralised = fw == "mono" or config.ctde
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
+    centralised = centralised_critics(problem, config)
+    with seeded_init(seed):
         actors = {a: build_stochastic_actor(fw, a, fam, hidden=config.actor_hidden, state_dependent_std=True)
                   for a in problem.agents}
         critics = build_twin_q_critics(problem, config, centralised)
@@ -100,11 +99,8 @@ class SAC(OffPolicyAlgorithm):
 
         actors, critics, self.centralised = build_sac_networks(problem, c, seed)
         self.actor = {a: m.to(self.device) for a, m in actors.items()}
-        self.critics = [(m.to(self.device), members) for m, members in critics]
-        self.critic_targets = [frozen_copy(m) for m, _ in self.critics]
-        self._keep_weight_cache(self.critic_targets)
+        self._init_critics(critics, c)
         self.actor_opt = {a: make_adamw(m.parameters(), c.actor_lr, c.weight_decay) for a, m in self.actor.items()}
-        self.critic_opt = [make_adamw(m.parameters(), c.critic_lr, c.weight_decay) for m, _ in self.critics]
 
         # temperature: log(alpha_i) per agent (a leaf tensor, trained only with autotune)
         self.autotune = bool(s.autotune)

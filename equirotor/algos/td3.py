@@ -40,8 +40,9 @@ import numpy as np
 import torch
 
 from ..envs.layout import act_layout
-from .base import (OffPolicyAlgorithm, ProblemSpec, build_twin_q_critics, frozen_copy, make_adamw, random_actions,
-                   register_algorithm)
+from ..nets.squash import layout_pieces
+from .base import (OffPolicyAlgorithm, ProblemSpec, build_twin_q_critics, centralised_critics, frozen_copy,
+                   make_adamw, random_actions, register_algorithm, seeded_init)
 from .optim import clip_grad_norm, clip_member_groups
 from .buffer import Batch
 from .regularizers import RegWeights, regularized_actions
@@ -53,16 +54,7 @@ __all__ = ["TD3", "clip_action", "build_networks"]
 @functools.lru_cache(maxsize=None)
 def _clip_plan(agent: str) -> tuple:
     """((is_vec, start, stop), ...) covering the action of ``agent`` in order, scalar runs merged."""
-    lay = act_layout(agent)
-    plan = []
-    for f in lay.fields:
-        sl = lay.slice(f.name)
-        vec = f.kind == "vec"
-        if not vec and plan and not plan[-1][0]:
-            plan[-1] = (False, plan[-1][1], sl.stop)
-        else:
-            plan.append((vec, sl.start, sl.stop))
-    return tuple(plan)
+    return layout_pieces(act_layout(agent))
 
 
 def clip_action(agent: str, a: torch.Tensor, bound: float = 1.0) -> torch.Tensor:
@@ -91,9 +83,8 @@ def build_networks(problem: ProblemSpec, config, seed: int):
     from ..nets import build_actor
 
     fw, fam = problem.framework, config.net
-    centralised = fw == "mono" or config.ctde
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
+    centralised = centralised_critics(problem, config)
+    with seeded_init(seed):
         actors = {a: build_actor(fw, a, fam, hidden=config.actor_hidden) for a in problem.agents}
         critics = build_twin_q_critics(problem, config, centralised, stack=config.td3.stack_critics)
     return actors, critics, centralised
@@ -116,14 +107,11 @@ class TD3(OffPolicyAlgorithm):
         actors, critics, self.centralised = build_networks(problem, c, seed)
         self.actor = {a: m.to(self.device) for a, m in actors.items()}
         self.actor_target = {a: frozen_copy(m) for a, m in self.actor.items()}
-        self.critics = [(m.to(self.device), members) for m, members in critics]
-        self.critic_targets = [frozen_copy(m) for m, _ in self.critics]
-        self._keep_weight_cache([*self.actor_target.values(), *self.critic_targets])
-        # one AdamW over all actors (elementwise, same lr: identical to one per actor, one step call) and
-        # one per critic module; the grad-norm clip is per agent (actor) / per agent's members (critic)
+        self._init_critics(critics, c, cached_targets=self.actor_target.values())
+        # one AdamW over all actors (elementwise, same lr: identical to one per actor, one step call);
+        # the grad-norm clip is per agent (actor) / per agent's members (critic)
         self.actor_opt = make_adamw([p for a in self.agents for p in self.actor[a].parameters()], c.actor_lr,
                                 c.weight_decay)
-        self.critic_opt = [make_adamw(m.parameters(), c.critic_lr, c.weight_decay) for m, _ in self.critics]
         self.hover = {a: torch.as_tensor(problem.hover_action[a], device=self.device) for a in self.agents}
         self._init_replay(c)
         self.actor_updates = 0

@@ -15,8 +15,6 @@ Per control step ``ctrl(state, ref, dt)`` reproduces exactly what the training e
 """
 from __future__ import annotations
 
-import contextlib
-
 import numpy as np
 import torch
 
@@ -25,7 +23,7 @@ from ..envs.actions import ActionScale
 from ..envs.integrals import leaky_coefficients
 from ..envs.observe import normalised_errors, observe_from
 from ..envs.scales import ObsScale
-from ..nets import cached_weights
+from ..nets import keep_cached_weights
 from ..tasks.base import Reference
 
 __all__ = ["PolicyController", "load_actors", "fly_policy", "compare_with_geometric"]
@@ -65,8 +63,7 @@ class PolicyController:
         self.actors, self.framework, self.name = dict(actors), framework, name
         # EMLP actors build their fused weights once for the whole flight (version checked, so a
         # later in-place change of the weights is still seen); a no-op for the other families
-        self._weight_cache = contextlib.ExitStack()
-        self._weight_cache.enter_context(cached_weights(*self.actors.values()))
+        self._weight_cache = keep_cached_weights(*self.actors.values())
         self.agents = _FRAMEWORK_AGENTS[framework]
         self.action_scale, self.obs_scale = action_scale, obs_scale
         self.alpha, self.beta = float(alpha), float(beta)

@@ -15,7 +15,7 @@ from .builders import (
     CRITIC_KINDS, DEFAULT_HIDDEN, FAMILIES, build_actor, build_critic, build_from_spec, build_stochastic_actor,
     build_trunk,
 )
-from .emlp import EMLP, cached_weights
+from .emlp import EMLP, cached_weights, keep_cached_weights
 from .heads import VALUE_LAYOUT, Actor, Critic, StochasticActor, std_layout
 from .invariant import InvariantTrunk, make_invariant_trunk
 from .features import SO2Features
@@ -34,5 +34,5 @@ __all__ = [
     "InvariantTrunk", "make_invariant_trunk", "SO2Features",
     "count_parameters", "extract_member", "from_checkpoint", "load_network", "member_state_dict", "save_network",
     "stack_members", "to_checkpoint",
-    "ACTIVATIONS", "EnsembleLinear", "MLP", "Squash", "EMLP", "cached_weights",
+    "ACTIVATIONS", "EnsembleLinear", "MLP", "Squash", "EMLP", "cached_weights", "keep_cached_weights",
 ]

@@ -89,7 +89,7 @@ from .basis import ATOMS, Rep, bias_basis, component_info, equivariant_basis, ha
 from .linear import check_ensemble, check_input
 
 __all__ = ["EMLP", "EMLPBlock", "EquivariantLinear", "GatedNonlinearity", "hidden_rep", "gated",
-           "bilinear_slots", "cached_weights", "coordinate_classes"]
+           "bilinear_slots", "cached_weights", "keep_cached_weights", "coordinate_classes"]
 
 _DTYPES = (torch.float32, torch.float64)
 _RANK_TYPES = {0: "scalar", 1: "vec", 2: "f2"}
@@ -1199,3 +1199,11 @@ def cached_weights(*modules: nn.Module):
                 if isinstance(m, EMLP):
                     stack.enter_context(m.cached_weights())
         yield
+
+
+def keep_cached_weights(*modules: nn.Module) -> contextlib.ExitStack:
+    """:func:`cached_weights` of ``modules`` kept open until the returned stack is closed: for networks that are only evaluated without gradients between in-place updates --
+    target networks, or actors flown in a flight test. Version checked like ``cached_weights``."""
+    stack = contextlib.ExitStack()
+    stack.enter_context(cached_weights(*modules))
+    return stack

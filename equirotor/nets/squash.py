@@ -18,7 +18,7 @@ from torch import nn
 
 from ..envs.layout import Layout
 
-__all__ = ["Squash", "log_one_minus_tanh_sq", "tanh_ratio"]
+__all__ = ["Squash", "layout_pieces", "log_one_minus_tanh_sq", "tanh_ratio"]
 
 # r^2 is clamped here before the square root: finite gradients at u = 0, and the value differs from
 # the exact one by at most r_tiny^2 / 3 ~ 3e-13 relative (the map stays exactly radial).
@@ -37,6 +37,21 @@ def tanh_ratio(r2: torch.Tensor):
     return r, torch.tanh(r) / r
 
 
+def layout_pieces(layout: Layout) -> tuple:
+    """((is_vec, start, stop), ...) covering ``layout`` in order: one piece per "vec" field, runs of
+    consecutive scalar fields ("inv" / "odd") merged into one piece (what is squashed or clipped
+    per component)."""
+    pieces = []
+    for f in layout.fields:
+        sl = layout.slice(f.name)
+        vec = f.kind == "vec"
+        if not vec and pieces and not pieces[-1][0] and pieces[-1][2] == sl.start:
+            pieces[-1] = (False, pieces[-1][1], sl.stop)
+        else:
+            pieces.append((vec, sl.start, sl.stop))
+    return tuple(pieces)
+
+
 class Squash(nn.Module):
     """u (..., act_layout.dim) -> a in [-1, 1]^dim; ``log_det(u)`` (...,) = log|det da/du|.
 
@@ -46,16 +61,8 @@ class Squash(nn.Module):
     def __init__(self, act_layout: Layout):
         super().__init__()
         self.layout = act_layout
-        pieces = []  # (is_vec, start, stop) in layout order; consecutive scalar fields merged
-        for f in act_layout.fields:
-            sl = act_layout.slice(f.name)
-            vec = f.kind == "vec"
-            if not vec and pieces and not pieces[-1][0] and pieces[-1][2] == sl.start:
-                pieces[-1] = (False, pieces[-1][1], sl.stop)
-            else:
-                pieces.append((vec, sl.start, sl.stop))
-        self._pieces = pieces
-        self.num_vecs = sum(p[0] for p in pieces)
+        self._pieces = layout_pieces(act_layout)
+        self.num_vecs = sum(p[0] for p in self._pieces)
 
     def forward(self, u: torch.Tensor) -> torch.Tensor:
         if self.num_vecs == 0:
