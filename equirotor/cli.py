@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 __all__ = ["main", "build_parser", "SUBCOMMANDS", "add_fly_parser", "add_export_parser", "add_train_parser", "add_stress_parser",
-           "add_evaluate_parser", "add_report_parser", "add_sweep_parser"]
+           "add_evaluate_parser", "add_report_parser", "add_sweep_parser", "add_study_parser"]
 
 DEFAULT_FLIGHT_DIR = Path("runs") / "flights"
 
@@ -367,6 +367,63 @@ def _run_sweep(args) -> int:
     return 1 if c["failed"] else 0
 
 
+# -- study (the paper's grid, flown and compared; implementation in equirotor.sweep.study) ----------
+def add_study_parser(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        "study",
+        help="the paper's study: train its grid with the quick recipe and the paper's hyperparameters, fly "
+        "every kept policy, test the paper's claims and write RESULTS.md",
+        description="Sweep the four frameworks x TD3, SAC, PPO x seeds twice (OUT/quick: train --quick; "
+        "OUT/paper: the paper's hyperparameters at --paper-steps), fly every run's kept policy on the "
+        "figure-eight, circle and hover, compare EMLP with MLP and Mod with Mono (95%% bootstrap intervals "
+        "over seeds) and write RESULTS.md, study.json and figures/ into --results. Running it again trains "
+        "only what is missing and resumes interrupted runs.",
+    )
+    p.add_argument("--out", type=Path, default=Path("runs") / "study", metavar="DIR",
+                   help="where the two sweeps live (default runs/study)")
+    p.add_argument("--results", type=Path, default=Path("docs") / "results", metavar="DIR",
+                   help="where RESULTS.md, study.json and figures/ go (default docs/results)")
+    p.add_argument("--seeds", default="0-4", metavar="LIST", help="e.g. 0-4 (default) or 0-9")
+    p.add_argument("--paper-steps", type=int, default=None, metavar="N",
+                   help="env steps of every paper-hyperparameter run (default 20000; the paper trains 300000)")
+    p.add_argument("--quick-steps", type=int, default=None, metavar="N",
+                   help="env steps of every quick-recipe run (default: the recipe's own)")
+    p.add_argument("--presets", default=None, metavar="LIST", help="default: all four frameworks")
+    p.add_argument("--algos", default=None, metavar="LIST", help="default: td3,sac,ppo")
+    p.add_argument("--recipes", default=None, metavar="LIST", help="quick,paper (default both)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="config override applied to every run of both recipes, as train --set")
+    p.add_argument("--no-train", action="store_true",
+                   help="train nothing: fly and compare the finished runs and rewrite the results")
+    p.add_argument("--backend", choices=("local", "ray"), default="local", help="as equirotor sweep")
+    p.add_argument("--address", default=None, metavar="ADDR", help="as equirotor sweep")
+    p.add_argument("--processes", type=int, default=None, metavar="P", help="as equirotor sweep")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_run_study)
+    return p
+
+
+def _run_study(args) -> int:
+    from .sweep.study import DEFAULT_PAPER_STEPS, StudySpec, run_study
+
+    kw = {k: getattr(args, k) for k in ("presets", "algos", "recipes") if getattr(args, k) is not None}
+    kw = {k: tuple(x.strip() for x in v.split(",") if x.strip()) for k, v in kw.items()}
+    spec = StudySpec(out=args.out, results=args.results, seeds=args.seeds,
+                     paper_steps=DEFAULT_PAPER_STEPS if args.paper_steps is None else args.paper_steps, quick_steps=args.quick_steps,
+                     backend=args.backend, address=args.address, processes=args.processes,
+                     overrides=tuple(args.overrides), **kw)
+    # the command that regenerates everything: this one, training included
+    argv = sys.argv[2:] if sys.argv[1:2] == ["study"] else []
+    command = " ".join(["equirotor", "study"] + [a for a in argv if a not in ("--no-train", "--no-progress")])
+    try:
+        result = run_study(spec, train=not args.no_train, progress=not args.no_progress, command=command)
+    except KeyboardInterrupt:
+        print(f"equirotor study: interrupted; the same command resumes {spec.out}", file=sys.stderr)
+        return 130
+    print(f"study: {result.results}")
+    return 0
+
+
 def _expand_sweep_dirs(paths) -> tuple[list, list]:
     """``paths`` with every sweep directory (one holding sweep.json) replaced by its finished runs;
     and the sweeps' states (for the report's grid table)."""
@@ -566,8 +623,8 @@ def _run_report(args) -> int:
     return 0
 
 
-SUBCOMMANDS = (add_fly_parser, add_export_parser, add_train_parser, add_sweep_parser, add_stress_parser, add_evaluate_parser,
-               add_report_parser)
+SUBCOMMANDS = (add_fly_parser, add_export_parser, add_train_parser, add_sweep_parser, add_study_parser, add_stress_parser,
+               add_evaluate_parser, add_report_parser)
 """Functions ``(subparsers) -> parser`` that register one subcommand each."""
 
 

@@ -37,7 +37,7 @@ from .runs import ALGO_LABELS, ALGO_ORDER, EvalCurve, RunGroup
 
 __all__ = [
     "EMA_WEIGHT", "BAND_SIGMA", "CURVE_COLUMNS", "CurveStats", "ema", "aggregate_curves", "group_curve_stats",
-    "learning_curves_figure", "plot_learning_curves", "flight_path_figure", "plot_flight_path_3d",
+    "learning_curves_figure", "draw_learning_curves", "plot_learning_curves", "flight_path_figure", "plot_flight_path_3d",
     "time_series_figure", "plot_time_series", "save_figure", "figure_png_base64", "smoothing_caption",
 ]
 
@@ -138,6 +138,24 @@ def group_curve_stats(groups, column: str = "return_mean", weight: float = EMA_W
     return out
 
 
+def draw_learning_curves(ax, stats, sigma: float = BAND_SIGMA, title: str | None = None) -> None:
+    """Draw ``stats`` ([(RunGroup, CurveStats)]) on one matplotlib Axes: a line (+ band) per
+    framework in the paper's colours, dashed for DTDE; the legend gives each line's seed count."""
+    for g, s in stats:
+        colour = g.colour
+        ls = "--" if g.framework_label.endswith("-DTDE") else "-"
+        band = "" if s.n > 1 else ", no band"
+        ax.plot(s.steps, s.mean, color=colour, ls=ls, lw=1.6, label=f"{g.framework_label} (n={s.n}{band})")
+        if s.n > 1:
+            ax.fill_between(s.steps, s.mean - sigma * s.std, s.mean + sigma * s.std, color=colour, alpha=0.2, lw=0)
+    if title is not None:
+        ax.set_title(title)
+    ax.set_xlabel("environment steps (vehicle-steps)")
+    ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 3))
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right", fontsize=8)
+
+
 def learning_curves_figure(stats, column: str = "return_mean", weight: float = EMA_WEIGHT,
                            sigma: float = BAND_SIGMA) -> Figure:
     """One panel per algorithm, one line (+ band) per framework in the paper's colours.
@@ -151,21 +169,8 @@ def learning_curves_figure(stats, column: str = "return_mean", weight: float = E
     fig = Figure(figsize=(5.2 * len(algos), 4.2), layout="constrained")
     axes = fig.subplots(1, len(algos), sharey=True, squeeze=False)[0]
     for ax, algo in zip(axes, algos):
-        for g, s in stats:
-            if g.algo != algo:
-                continue
-            colour = g.colour
-            ls = "--" if g.framework_label.endswith("-DTDE") else "-"
-            band = "" if s.n > 1 else ", no band"
-            ax.plot(s.steps, s.mean, color=colour, ls=ls, lw=1.6, label=f"{g.framework_label} (n={s.n}{band})")
-            if s.n > 1:
-                ax.fill_between(s.steps, s.mean - sigma * s.std, s.mean + sigma * s.std, color=colour, alpha=0.2,
-                                lw=0)
-        ax.set_title(ALGO_LABELS.get(algo, algo.upper()))
-        ax.set_xlabel("environment steps (vehicle-steps)")
-        ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 3))
-        ax.grid(alpha=0.3)
-        ax.legend(loc="lower right", fontsize=8)
+        draw_learning_curves(ax, [(g, s) for g, s in stats if g.algo == algo], sigma,
+                             title=ALGO_LABELS.get(algo, algo.upper()))
     axes[0].set_ylabel(CURVE_COLUMNS.get(column, column))
     caption = "Learning curves: " + smoothing_caption(weight, sigma)
     fig.suptitle(textwrap.fill(caption, width=int(60 * len(algos))), fontsize=10)
