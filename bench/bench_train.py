@@ -14,6 +14,7 @@
    (equirotor.evaluation.suite):
        python bench/bench_train.py time-to-policy --quick [--presets mod-emlp] [--algos td3]
            [--seeds 0 1 2 ...] [--max-steps N] [--set key=value ...]
+       python bench/bench_train.py time-to-policy --runs runs/study/quick   # trained runs (a sweep): fly only
    Per seed: env steps and wall seconds to the first benchmark >= 0.9, the run's wall time, e_x, e_W
    and crashes of the five tests, crashes of the generalisation set; then per configuration how many
    seeds met every target and the median wall time.
@@ -87,28 +88,20 @@ def cmd_throughput(args):
     print(f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
 
 
-def _policy_run(job: dict) -> dict:
-    """Child process of time-to-policy: train one seed with the recipe, then fly its kept policy
-    through the flight-test suite. Returns the figures of one table row."""
-    torch.set_num_threads(1)
+def _summarise(run: Path, job: dict) -> dict:
+    """Fly the kept policy of the run directory ``run`` through the flight-test suite; the figures of
+    one table row (``job``: preset, algo, seed, target)."""
     from equirotor.evaluation.policy import PolicyController
     from equirotor.evaluation.suite import FLIGHT_TESTS, GENERALISATION_TESTS, fly_suite, meets_figure8_target
 
-    cfg = make_config(job["preset"], algo=job["algo"], seed=job["seed"], total_steps=job["steps"],
-                      overrides=job["overrides"], quick=job["quick"])
-    with tempfile.TemporaryDirectory() as d:
-        run = Path(d) / "run"
-        c0 = time.process_time()
-        Trainer(cfg, run, progress=False).run()
-        cpu = time.process_time() - c0
-        rows = list(csv.DictReader((run / "timing.csv").open()))
-        results = fly_suite(PolicyController.from_run(run), FLIGHT_TESTS + GENERALISATION_TESTS)
-        kept = json.loads(next((run / "best").glob("actor_*.json")).read_text())
+    rows = list(csv.DictReader((run / "timing.csv").open()))
+    results = fly_suite(PolicyController.from_run(run), FLIGHT_TESTS + GENERALISATION_TESTS)
+    kept = json.loads(next((run / "best").glob("actor_*.json")).read_text())
     hit = [r for r in rows if float(r["benchmark"]) >= job["target"]]
     named, general = results[:len(FLIGHT_TESTS)], results[len(FLIGHT_TESTS):]
     fig8 = next(r for r in named if r.test.trajectory == "figure8")
     return {
-        **job, "cpu_s": cpu, "wall_s": float(rows[-1]["wall_s"]),
+        **job, "wall_s": float(rows[-1]["wall_s"]), "steps": int(rows[-1]["step"]),
         "hit_step": int(hit[0]["step"]) if hit else None, "hit_wall_s": float(hit[0]["wall_s"]) if hit else None,
         "best": max(float(r["benchmark"]) for r in rows), "kept_step": int(kept["env_steps"]),
         "named": [(r.test.label, r.metrics["ex_rmse_cm"], r.metrics["eW_rmse_degs"], r.crashed) for r in named],
@@ -117,26 +110,57 @@ def _policy_run(job: dict) -> dict:
     }
 
 
+def _policy_run(job: dict) -> dict:
+    """Child process of time-to-policy: train one seed with the recipe, then fly its kept policy."""
+    torch.set_num_threads(1)
+    cfg = make_config(job["preset"], algo=job["algo"], seed=job["seed"], total_steps=job["steps"],
+                      overrides=job["overrides"], quick=job["quick"])
+    with tempfile.TemporaryDirectory() as d:
+        run = Path(d) / "run"
+        c0 = time.process_time()
+        Trainer(cfg, run, progress=False).run()
+        return {**_summarise(run, job), "cpu_s": time.process_time() - c0}
+
+
+def _existing_run(job: dict) -> dict:
+    """Child process of time-to-policy --runs: fly the kept policy of a trained run directory."""
+    torch.set_num_threads(1)
+    return _summarise(Path(job["path"]), job)
+
+
 def cmd_time_to_policy(args):
     from equirotor.algos.config import QUICK_STEPS
 
-    extra = list(args.set)
-    steps = args.max_steps or (QUICK_STEPS if args.quick else 300_000)
-    print(f"time-to-policy: {' '.join(args.algos)}, {'quick recipe' if args.quick else 'definitions §7 (paper)'}, {steps} env "
-          f"steps per seed, {args.processes} seeds at a time, target benchmark {args.target}, overrides {extra}")
-    print("per seed: env steps / wall s to the target, the run's wall s, then the kept policy (best/) on the "
-          "five flight tests (e_x cm, e_W deg/s, X = crashed) and the generalisation set (crashes)")
     import multiprocessing as mp
 
-    jobs = [{"preset": p, "algo": a, "seed": s, "steps": steps, "overrides": extra, "target": args.target,
-             "quick": bool(args.quick)} for p in args.presets for a in args.algos for s in args.seeds]
+    extra = list(args.set)
+    if args.runs:
+        from equirotor.evaluation.runs import find_runs
+
+        runs = find_runs(args.runs)
+        jobs = [{"preset": r.config.get("preset") or f"{r.framework}-{r.net}", "algo": r.algo, "seed": r.seed,
+                 "path": str(r.path), "target": args.target} for r in runs]
+        print(f"time-to-policy of {len(jobs)} trained run directories (no training here; wall s as the runs "
+              f"logged them), target benchmark {args.target}")
+        work = _existing_run
+    else:
+        steps = args.max_steps or (QUICK_STEPS if args.quick else 300_000)
+        print(f"time-to-policy: {' '.join(args.algos)}, {'quick recipe' if args.quick else 'definitions §7 (paper)'}, "
+              f"{steps} env steps per seed, {args.processes} seeds at a time, target benchmark {args.target}, "
+              f"overrides {extra}")
+        jobs = [{"preset": p, "algo": a, "seed": s, "steps": steps, "overrides": extra, "target": args.target,
+                 "quick": bool(args.quick)} for p in args.presets for a in args.algos for s in args.seeds]
+        work = _policy_run
+    print("per seed: env steps / wall s to the target, the run's wall s, then the kept policy (best/) on the "
+          "five flight tests (e_x cm, e_W deg/s, X = crashed) and the generalisation set (crashes)")
     with mp.get_context("spawn").Pool(args.processes) as pool:
-        out = pool.map(_policy_run, jobs, chunksize=1)
+        out = pool.map(work, jobs, chunksize=1)
+    configs = list(dict.fromkeys((j["preset"], j["algo"]) for j in jobs))
     names = [n for n, *_ in out[0]["named"]]
     print(f"{'run':14s} {'seed':>4s} {'to 0.9':>14s} {'wall s':>7s} {'best':>6s} "
           + " ".join(f"{n:>15s}" for n in names) + f" {'general':>8s} {'all':>4s}")
-    for preset, algo in [(p, a) for p in args.presets for a in args.algos]:
-        mine = [r for r in out if r["preset"] == preset and r["algo"] == algo]
+    for preset, algo in configs:
+        mine = sorted((r for r in out if r["preset"] == preset and r["algo"] == algo), key=lambda r: r["seed"])
         label = f"{preset} {algo}"
         good, walls = 0, []
         for r in mine:
@@ -189,6 +213,8 @@ def main(argv=None):
     q.add_argument("--wall-target", type=float, default=300.0, help="wall seconds a seed may take")
     q.add_argument("--quick", action="store_true", help="the quick recipe (equirotor.algos.config.QUICK)")
     q.add_argument("--set", action="append", default=[])
+    q.add_argument("--runs", nargs="+", default=None, metavar="DIR",
+                   help="train nothing: fly the kept policies of these run directories (or folders, e.g. a sweep)")
     q.set_defaults(func=cmd_time_to_policy)
     args = p.parse_args(argv)
     args.func(args)

@@ -257,12 +257,16 @@ class Evaluation:
     def table(self, style: str = "plain", paper: bool = False) -> str:
         return format_evaluation_table(self.with_paper_rows() if paper else self.rows, style=style)
 
-    def notes(self, paper: bool = False) -> list[str]:
-        out = ["mean ± sample standard deviation (ddof = 1) over the seeds of a configuration "
-               "(one seed: no ±); e_x, e_v, e_W, e_b1: RMSE over the flight",
-               "crashed: flights that left the training envelope (|e_x| 1 m, |e_v| 4 m/s or |e_W| 2 pi rad/s in "
-               "any component) or tilted past 90 deg (docs/design.md); every mean is over the flights that "
-               "did not crash (– when all crashed)"]
+    def notes(self, paper: bool = False, legend: bool = True) -> list[str]:
+        """What the table's reader needs: (with ``legend``) what the cells and "crashed" mean, then the
+        crashes and divergences of each row, the groups' notes and (``paper``) where the paper rows come from."""
+        legend_notes = [
+            "mean ± sample standard deviation (ddof = 1) over the seeds of a configuration "
+            "(one seed: no ±); e_x, e_v, e_W, e_b1: RMSE over the flight",
+            "crashed: flights that left the training envelope (|e_x| 1 m, |e_v| 4 m/s or |e_W| 2 pi rad/s in "
+            "any component) or tilted past 90 deg (docs/design.md); every mean is over the flights that "
+            "did not crash (– when all crashed)"]
+        out = legend_notes if legend else []
         for r in self.rows:
             crashes = [f for f in r.flights if f.crashed]
             if crashes:

@@ -297,7 +297,10 @@ def _recipe_data(spec: StudySpec, recipe: str, say) -> tuple:
     claims = compare_claims(per_seed, [a for a in ALGO_LABELS if a in spec.algos], spec.resamples)
     tables = {}
     for traj, ev in evaluations.items():
-        tables[traj] = {"markdown": ev.markdown(paper=traj == "figure8"), "data": ev.to_dict(paper=traj == "figure8")}
+        paper = traj == "figure8"
+        notes = ev.notes(paper=paper, legend=False)  # what ± and "crashed" mean is said once in RESULTS.md
+        md = "\n".join([f"**{ev.title()}**", "", ev.table("markdown", paper=paper), ""] + [f"- {n}" for n in notes])
+        tables[traj] = {"markdown": md, "data": ev.to_dict(paper=paper)}
     grid = spec.grid(recipe)
     data = {"recipe": recipe, "sweep_dir": str(root), "grid": grid.to_dict(), "timing": _sweep_timing(state),
             "config": runs[0].config if runs else {}, "per_run": per_run, "claims": claims, "tables": tables,
@@ -409,7 +412,10 @@ def _results_markdown(spec: StudySpec, recipes: dict, figures: list, timings: di
     lines += ["## Flight tests", "",
               "Each run's kept policy, nominal vehicle, motor saturation on, starting at rest on the "
               "trajectory; the geometric controller flies the same test. The figure-eight table also quotes the "
-              "paper's simulation rows.", ""]
+              "paper's simulation rows. Cells: mean ± sample standard deviation over the seeds of a configuration; "
+              "e_x, e_v, e_W, e_b1 are RMSEs over the flight. A flight *crashed* when it left the training envelope "
+              "(|e_x| 1 m, |e_v| 4 m/s or |e_W| 2π rad/s in any component) or tilted past 90°; every mean is over "
+              "the flights that did not crash (– when all crashed).", ""]
     for recipe, d in recipes.items():
         for traj in TRAJECTORIES:
             md = d["tables"][traj]["markdown"]
