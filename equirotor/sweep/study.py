@@ -243,18 +243,26 @@ def _say(stream):
     return say
 
 
-def _sweep_timing(state) -> dict:
-    """Run wall times of a sweep: the sum over runs and the span from the first start to the last finish."""
-    runs = [r for r in state.runs.values() if r.status == "done"]
+def _sweep_timing(state, names) -> dict:
+    """Run wall times of the runs ``names`` of a sweep: the sum over the finished ones, the first start
+    and last finish that sweep.json recorded (ISO strings; None without records), and which of
+    ``names`` have not finished."""
+    runs = [r for r in state.runs.values() if r.status == "done" and r.name in names]
     walls = [r.wall_s for r in runs if r.wall_s is not None]
-    stamps = [(r.started, r.finished) for r in runs if r.started and r.finished]
-    span = None
-    if stamps:
-        first = min(_dt.datetime.fromisoformat(s) for s, _ in stamps)
-        last = max(_dt.datetime.fromisoformat(f) for _, f in stamps)
-        span = (last - first).total_seconds()
-    return {"runs_done": len(runs), "runs": len(state.runs), "run_wall_sum_s": float(sum(walls)),
-            "span_s": span}
+    starts = [r.started for r in runs if r.started and r.finished]
+    ends = [r.finished for r in runs if r.started and r.finished]
+    first = min(starts, key=_dt.datetime.fromisoformat) if starts else None
+    last = max(ends, key=_dt.datetime.fromisoformat) if ends else None
+    done = {r.name for r in runs}
+    return {"runs_done": len(runs), "runs": len(names), "missing": [n for n in names if n not in done],
+            "run_wall_sum_s": float(sum(walls)),
+            "first_start": first, "last_finish": last, "span_s": _span(first, last)}
+
+
+def _span(first, last):
+    if first is None or last is None:
+        return None
+    return (_dt.datetime.fromisoformat(last) - _dt.datetime.fromisoformat(first)).total_seconds()
 
 
 def _recipe_data(spec: StudySpec, recipe: str, say) -> tuple:
@@ -263,7 +271,10 @@ def _recipe_data(spec: StudySpec, recipe: str, say) -> tuple:
     if not is_sweep_dir(root):
         raise SweepError(f"{root} is not a sweep directory (no sweep.json): train the study first")
     state = load_sweep(root)
-    dirs = state.run_dirs(("done",))
+    grid = spec.grid(recipe)
+    names = [rs.name for rs in grid.runs()]
+    dirs = [root / r.dir for r in state.runs.values() if r.status == "done" and r.name in names
+            and (root / r.dir).is_dir()]
     if not dirs:
         raise SweepError(f"sweep {root} has no finished runs yet (see {state.path})")
     runs = find_runs(dirs)
@@ -301,8 +312,7 @@ def _recipe_data(spec: StudySpec, recipe: str, say) -> tuple:
         notes = ev.notes(paper=paper, legend=False)  # what ± and "crashed" mean is said once in RESULTS.md
         md = "\n".join([f"**{ev.title()}**", "", ev.table("markdown", paper=paper), ""] + [f"- {n}" for n in notes])
         tables[traj] = {"markdown": md, "data": ev.to_dict(paper=paper)}
-    grid = spec.grid(recipe)
-    data = {"recipe": recipe, "sweep_dir": str(root), "grid": grid.to_dict(), "timing": _sweep_timing(state),
+    data = {"recipe": recipe, "sweep_dir": str(root), "grid": grid.to_dict(), "timing": _sweep_timing(state, names),
             "config": runs[0].config if runs else {}, "per_run": per_run, "claims": claims, "tables": tables,
             "groups": {f"{fw}|{algo}": {"seeds": v["seeds"], "auc": v["auc"], "ex_cm": v["ex_cm"],
                                         "crashed": v["crashed"]} for (fw, algo), v in per_seed.items()}}
@@ -378,10 +388,20 @@ def _results_markdown(spec: StudySpec, recipes: dict, figures: list, timings: di
         steps = g["steps"] if g["steps"] is not None else c.get("total_steps")
         lines.append(f"- **{_RECIPE_TITLES[recipe]}** (`{d['sweep_dir']}`): {', '.join(g['presets'])} x "
                      f"{', '.join(g['algos'])} x seeds {', '.join(map(str, g['seeds']))}, {steps} env steps each; "
-                     f"{t['runs_done']} of {t['runs']} runs finished. Training wall time: the runs took "
+                     f"{t['runs_done']} of {t['runs']} runs finished"
+                     + (f" (not finished: {', '.join(t['missing'])})" if t["missing"] else "")
+                     + ". Training wall time: the runs took "
                      f"{_minutes(t['run_wall_sum_s'])} in sum, {_minutes(t['span_s'])} from the first start to the "
                      f"last finish.")
     c = next(iter(recipes.values()))["config"]
+    stamps = [d["timing"] for d in recipes.values() if d["timing"]["first_start"]]
+    if len(stamps) > 1:
+        first = min((t["first_start"] for t in stamps), key=_dt.datetime.fromisoformat)
+        last = max((t["last_finish"] for t in stamps), key=_dt.datetime.fromisoformat)
+        total = sum(d["timing"]["run_wall_sum_s"] for d in recipes.values())
+        lines.append(f"- All training, both recipes: {_minutes(total)} of run time in sum, "
+                     f"{_minutes(_span(first, last))} of wall time from the first start to the last finish "
+                     f"({_machine()}, one run per core).")
     lines += ["", f"Per run: the benchmark (definitions §8) every {c.get('eval_every')} env steps on "
               f"{c.get('eval_episodes')} evaluation episodes; the run's kept policy (`best/`, the benchmark peak) flies "
               "the flight tests.", ""]
