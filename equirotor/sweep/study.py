@@ -62,7 +62,7 @@ from .grid import GridSpec, SweepError
 from .runner import run_sweep
 from .state import is_sweep_dir, load_sweep
 
-__all__ = ["StudySpec", "StudyResult", "run_study", "curve_auc", "bootstrap_difference", "compare_claims",
+__all__ = ["StudySpec", "StudyResult", "run_study", "curve_auc", "bootstrap_difference", "compare_claims", "summary_table",
            "RECIPES", "TRAJECTORIES", "CLAIMS", "CRASH_EX_CM", "DEFAULT_PAPER_STEPS", "RESULTS_MD", "STUDY_JSON"]
 
 RECIPES = ("quick", "paper")
@@ -377,6 +377,31 @@ def _verdict_sentence(claim: str, rows: list) -> str:
     return f"**{claim}** {head} in this simulator: " + "; ".join(parts) + "; the rest are inconclusive at this many seeds."
 
 
+def summary_table(data: dict, recipe: str = "quick") -> str:
+    """The headline table of one recipe (Markdown): a row per framework, a column per algorithm, each
+    cell the best benchmark (mean over seeds) and the figure-eight e_x of the kept policies (mean over
+    the flights that did not crash) with the crash count. ``data``: the study.json document."""
+    d = data["recipes"][recipe]
+    algos = [a for a in ALGO_LABELS if any(r["algo"] == a for r in d["per_run"])]
+    lines = ["| framework | " + " | ".join(ALGO_LABELS[a] for a in algos) + " |",
+             "|:--|" + "--:|" * len(algos)]
+    for fw in FRAMEWORK_ORDER:
+        cells = []
+        for a in algos:
+            rs = [r for r in d["per_run"] if r["framework"] == fw and r["algo"] == a]
+            if not rs:
+                cells.append("")
+                continue
+            best = np.mean([r["best_benchmark"] for r in rs])
+            ex = [r["figure8_ex_cm"] for r in rs if r["figure8_ex_cm"] is not None]
+            crashed = sum(r["figure8_crashed"] for r in rs)
+            ex_txt = f"{np.mean(ex):.1f} cm" if ex else "–"
+            cells.append(f"{best:.2f} · {ex_txt} · {crashed} of {len(rs)} crashed")
+        if any(cells):
+            lines.append(f"| {fw} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def _results_markdown(spec: StudySpec, recipes: dict, figures: list, timings: dict, command: str) -> str:
     rel = lambda p: Path(p).relative_to(spec.results).as_posix()  # noqa: E731
     lines = ["# The paper's study, reproduced in this simulator", "",
@@ -405,6 +430,13 @@ def _results_markdown(spec: StudySpec, recipes: dict, figures: list, timings: di
     lines += ["", f"Per run: the benchmark (definitions §8) every {c.get('eval_every')} env steps on "
               f"{c.get('eval_episodes')} evaluation episodes; the run's kept policy (`best/`, the benchmark peak) flies "
               "the flight tests.", ""]
+    lines += ["## At a glance", "",
+              "Each cell: best benchmark (mean over seeds) · figure-eight e_x of the kept policies (mean over the "
+              "flights that did not crash) · how many of them crashed on the figure-eight. The geometric controller "
+              "flies it at 0.00 cm; the paper's Mod-EMLP row is "
+              f"{PAPER_SIM_ROWS['paper Mod-EMLP']['ex_rmse_cm']:.2f} cm.", ""]
+    for recipe in recipes:
+        lines += [f"**{_RECIPE_TITLES[recipe]}**", "", summary_table({"recipes": recipes}, recipe), ""]
     lines += ["## Learning curves", ""]
     for p in figures:
         if p.suffix == ".png" and p.stem != "headline":

@@ -90,7 +90,7 @@ def test_tiny_study_writes_results_figures_and_a_rerun_trains_nothing(tmp_path):
                      resamples=500, flight_duration=1.0)
     res = run_study(spec, progress=False)
     md = (tmp_path / "results" / RESULTS_MD).read_text()
-    for heading in ("## Learning curves", "## Flight tests", "## The claims", "## Verdict", "## Regenerate"):
+    for heading in ("## At a glance", "## Learning curves", "## Flight tests", "## The claims", "## Verdict", "## Regenerate"):
         assert heading in md
     assert "Mod-MLP − Mono-MLP" in md and "paper Mod-EMLP" in md and "of 2" in md
     data = json.loads((tmp_path / "results" / STUDY_JSON).read_text())
