@@ -52,7 +52,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from ..algos.config import ALGOS, PRESETS
+from ..algos.config import ALGOS
 from ..evaluation import evaluate_runs
 from ..evaluation.metrics import PAPER_SIM_ROWS
 from ..evaluation.plots import BAND_SIGMA, EMA_WEIGHT, draw_learning_curves, group_curve_stats, save_figure, \
@@ -138,10 +138,7 @@ class StudySpec:
             raise SweepError(f"flight_duration must be a number of seconds > 0 or unset, got {d!r}")
         if not (isinstance(self.resamples, int) and not isinstance(self.resamples, bool) and self.resamples >= 100):
             raise SweepError(f"resamples must be an int >= 100, got {self.resamples!r}")
-        for p in (self.presets if not isinstance(self.presets, str) else self.presets.split(",")):
-            if p not in PRESETS:
-                raise SweepError(f"presets: unknown name {p!r}; choose from {sorted(PRESETS)}")
-        for r in recipes:  # validates seeds, algos and the rest exactly as a sweep would
+        for r in recipes:  # validates presets, seeds, algos and the rest exactly as a sweep would
             self.grid(r)
 
     def grid(self, recipe: str) -> GridSpec:
@@ -266,7 +263,7 @@ def _span(first, last):
 
 
 def _recipe_data(spec: StudySpec, recipe: str, say) -> tuple:
-    """Evaluate one recipe's finished runs: (data dict, curve stats, evaluations)."""
+    """Evaluate one recipe's finished runs: (data dict, curve stats)."""
     root = spec.out / recipe
     if not is_sweep_dir(root):
         raise SweepError(f"{root} is not a sweep directory (no sweep.json): train the study first")
@@ -316,7 +313,7 @@ def _recipe_data(spec: StudySpec, recipe: str, say) -> tuple:
             "config": runs[0].config if runs else {}, "per_run": per_run, "claims": claims, "tables": tables,
             "groups": {f"{fw}|{algo}": {"seeds": v["seeds"], "auc": v["auc"], "ex_cm": v["ex_cm"],
                                         "crashed": v["crashed"]} for (fw, algo), v in per_seed.items()}}
-    return data, stats, evaluations
+    return data, stats
 
 
 def _algo_figure(algo: str, by_recipe: dict) -> Figure:
@@ -534,7 +531,7 @@ def run_study(spec: StudySpec, train: bool = True, progress: bool = True, stream
     t_train = time.perf_counter() - t0
     recipes, stats = {}, {}
     for recipe in spec.recipes:
-        recipes[recipe], stats[recipe], _ = _recipe_data(spec, recipe, say)
+        recipes[recipe], stats[recipe] = _recipe_data(spec, recipe, say)
     fig_dir = spec.results / FIGURES
     figures = []
     algos = [a for a in ALGO_LABELS if a in spec.algos]
