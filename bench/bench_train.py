@@ -19,6 +19,13 @@
    and crashes of the five tests, crashes of the generalisation set; then per configuration how many
    seeds met every target and the median wall time.
 
+3. Stiffness: why a kept policy lags the figure-eight. A policy trained on the fixed goal sees only
+   errors (no reference acceleration), so on a smooth curve its horizontal error is close to
+   e = -a_d / k for an effective position stiffness k [1/s^2]; the least-squares k over the steady laps
+   (t > 4 s), the RMS horizontal error and what is left after removing -a_d / k:
+       python bench/bench_train.py stiffness --runs runs/a runs/b ...
+   ~7.5 cm on this curve (RMS horizontal |a_d| 1.4 m/s^2) needs k of about 20 1/s^2.
+
 Evaluation is excluded from the throughput figures (it runs every 2000 steps in training and costs
 ~1000 batched env steps of 10 vehicles).
 """
@@ -190,6 +197,28 @@ def cmd_time_to_policy(args):
     print(f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
 
 
+def cmd_stiffness(args):
+    from equirotor.evaluation.flight import fly
+    from equirotor.evaluation.policy import PolicyController
+    from equirotor.evaluation.runs import find_runs
+
+    print("figure-eight lag of the kept policies: e_h ~ -a_d,h / k over t > 4 s (horizontal components)")
+    print(f"{'run':40s} {'k 1/s^2':>8s} {'rms e_h cm':>10s} {'rest cm':>8s} {'crashed':>7s}")
+    for r in find_runs(args.runs):
+        log = fly(PolicyController.from_run(r.path), "figure8")
+        t = np.asarray(log.t)
+        ex = np.asarray(log.ex)[:, 0, :2]
+        xd = np.asarray(log.x_d)[:, 0, :2]
+        a = np.gradient(np.gradient(xd, t, axis=0), t, axis=0)  # 200 Hz samples of a smooth curve
+        sel = t > 4.0
+        A, E = a[sel].ravel(), ex[sel].ravel()
+        crashed = bool(np.asarray(log.crashed)[0])
+        k = -(A @ A) / (A @ E) if not crashed else float("nan")
+        rest = np.sqrt(np.mean((E + A / k) ** 2)) if not crashed else float("nan")
+        print(f"{str(r.path)[-40:]:40s} {k:8.2f} {100 * np.sqrt(np.mean(E ** 2)):10.1f} {100 * rest:8.1f} "
+              f"{'yes' if crashed else 'no':>7s}", flush=True)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -216,6 +245,9 @@ def main(argv=None):
     q.add_argument("--runs", nargs="+", default=None, metavar="DIR",
                    help="train nothing: fly the kept policies of these run directories (or folders, e.g. a sweep)")
     q.set_defaults(func=cmd_time_to_policy)
+    k = sub.add_parser("stiffness")
+    k.add_argument("--runs", nargs="+", required=True, metavar="DIR", help="run directories (or folders of them)")
+    k.set_defaults(func=cmd_stiffness)
     args = p.parse_args(argv)
     args.func(args)
 

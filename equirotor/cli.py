@@ -221,7 +221,8 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
                    help="override a config field, e.g. --set td3.policy_delay=2 --set batch_size=128")
     p.add_argument("--quick", action="store_true",
                    help="the quick recipe (equirotor.algos.config.QUICK, docs/design.md): TD3 target rate 0.05, "
-                   "32 vehicles with 2.5 s training episodes, batch 128, invariant critics behind emlp actors; "
+                   "32 vehicles with 2.5 s training episodes starting with random leaky integrals, batch 128, "
+                   "invariant critics behind emlp actors; "
                    "36k env steps unless --steps is given")
     p.add_argument("--demo", action="store_true",
                    help="the README's first command: a short mod-emlp TD3 run with --quick, then --fly figure8")

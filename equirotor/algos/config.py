@@ -355,7 +355,13 @@ _SUB = {"td3": TD3Config, "sac": SACConfig, "ppo": PPOConfig}
 #   them spent converging rather than hovering.
 # * batch_size = 128 and, behind emlp actors, critic_net = inv (:data:`QUICK_EMLP`): exactly
 #   invariant critics at about half the cost of a gradient step (7.9 vs 15.5 ms measured side by side).
-QUICK = ("td3.tau=0.05", "num_envs=32", "env.max_steps_train=500", "batch_size=128")
+# * env.init_train.eIx = 2 m s and env.init_train.eIb1 = 1 rad s: training episodes start with wound-up
+#   leaky integrals drawn uniformly (definitions §6 starts them at 0). 2.5 s episodes never show the
+#   policy the integrals of a 30 s flight (alpha = 0.01 leaks 1 % per second), so a kept policy
+#   that held position for 5 s drifted off and crashed after 10-20 s; with these draws every measured
+#   seed reached 0.9 and flew every flight test (docs/design.md, "The quick recipe").
+QUICK = ("td3.tau=0.05", "num_envs=32", "env.max_steps_train=500", "batch_size=128",
+         "env.init_train.eIx=2.0", "env.init_train.eIb1=1.0")
 
 # added to QUICK when the actors are emlp: the critics become the invariant-feature family (mlp and inv
 # presets keep their own critics, so the frameworks differ only where the paper's do)

@@ -5,6 +5,10 @@ Omega = 0); otherwise x ~ U(+-0.6 m)^3 about the goal, v ~ U(+-2 m/s)^3, roll an
 ~ U(+-50 deg), Omega ~ U(+-pi rad/s)^3. The yaw is always ~ U(+-pi), and the desired heading b1d is the
 initial heading rotated about e3 by U(+-25 deg).
 Evaluation: x ~ U(+-0.4 m)^3, otherwise at rest (v = 0, level, Omega = 0); yaw and b1d as in training.
+Both start the leaky integrals at zero (definitions §6). Beyond the paper, ``eIx`` / ``eIb1`` > 0 draw
+them instead from U(+-eIx)^3 [m s] and U(+-eIb1) [rad s] (:func:`sample_integrals`), for every vehicle,
+at rest or not: short training episodes otherwise never show a policy the wound-up integrals of a
+30 s flight, and it learns no response to them (docs/design.md, quick recipe).
 
 The attitude is R = Rz(yaw) Ry(pitch) Rx(roll) (Z-Y-X Euler angles), so the heading of b1 projected on
 the horizontal plane is exactly ``yaw``.
@@ -17,7 +21,7 @@ import numpy as np
 
 from ..dynamics.state import QuadState
 
-__all__ = ["InitDistribution", "TRAIN_INIT", "EVAL_INIT", "sample_initial", "euler_zyx", "coerce_nonnegative_fields"]
+__all__ = ["InitDistribution", "TRAIN_INIT", "EVAL_INIT", "sample_initial", "sample_integrals", "euler_zyx", "coerce_nonnegative_fields"]
 
 
 def coerce_nonnegative_fields(obj) -> None:
@@ -46,6 +50,8 @@ class InitDistribution:
         Omega: body angular velocity per component [rad/s].
         yaw: initial yaw [rad].
         b1d_offset: rotation of the desired heading from the initial heading about e3 [rad].
+        eIx: initial leaky position integral per component [m s] (0: every episode starts at 0).
+        eIb1: initial leaky heading integral [rad s] (0: starts at 0).
     """
 
     p_rest: float = 0.2
@@ -55,6 +61,8 @@ class InitDistribution:
     Omega: float = np.pi
     yaw: float = np.pi
     b1d_offset: float = np.deg2rad(25.0)
+    eIx: float = 0.0
+    eIb1: float = 0.0
 
     def __post_init__(self) -> None:
         coerce_nonnegative_fields(self)
@@ -110,3 +118,15 @@ def sample_initial(n: int, dist: InitDistribution, rng: np.random.Generator):
         W[rest] = 0.0
     R = euler_zyx(yaw, tilt[:, 1], tilt[:, 0])
     return QuadState(x, v, R, W), yaw, yaw + off
+
+
+def sample_integrals(n: int, dist: InitDistribution, rng: np.random.Generator):
+    """Initial leaky integrals (n, 4): e_Ix (3) [m s] ~ U(+-dist.eIx)^3 and e_Ib1 [rad s] ~ U(+-dist.eIb1),
+    or None (all zero, and nothing drawn, so the stream is that of the paper's distribution) when both
+    half-widths are 0."""
+    if dist.eIx == 0.0 and dist.eIb1 == 0.0:
+        return None
+    out = rng.uniform(-1.0, 1.0, size=(n, 4))
+    out[:, :3] *= dist.eIx
+    out[:, 3] *= dist.eIb1
+    return out

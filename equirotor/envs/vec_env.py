@@ -31,7 +31,7 @@ from .moving_goal import apply_moving_goal, draw_goal_params
 from ..tasks.trajectories import Stabilise
 from . import _kernels as K
 from .config import EnvConfig
-from .initial import sample_initial
+from .initial import sample_initial, sample_integrals
 from .integrals import leaky_coefficients
 from .layout import AGENTS, FRAMEWORKS, act_layout, obs_layout
 from .rewards import EVAL_REWARD_MIN
@@ -195,11 +195,13 @@ class QuadVecEnv:
             self.origin[idx] = st["x"]
             self.psi0[idx] = st["yaw"]
         self._plant.reset(init, idx, self._dr_pool.take(k) if self._dr else None)
-        self._start_rows(idx, init)
+        self._start_rows(idx, init, st["eI"])
 
     def _draw_init(self, b: int) -> dict:
         st, yaw, psi_d = sample_initial(b, self._init_dist, self._rng_init)
-        return {"x": st.x, "v": st.v, "R": st.R, "W": st.Omega, "yaw": yaw, "psi_d": psi_d}
+        eI = sample_integrals(b, self._init_dist, self._rng_init)
+        return {"x": st.x, "v": st.v, "R": st.R, "W": st.Omega, "yaw": yaw, "psi_d": psi_d,
+                "eI": np.zeros((b, 4)) if eI is None else eI}
 
     def _draw_params(self, b: int) -> dict:
         p = randomize_params(self.config.params, b, self._rng_dr, self.config.dr_ranges).broadcast(b)

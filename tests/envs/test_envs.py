@@ -11,6 +11,7 @@ from equirotor.envs import (
     observe, rewards, tau_to_moments,
 )
 from equirotor.envs.initial import euler_zyx
+from equirotor.envs.layout import obs_layout
 from equirotor.tasks import Reference, Trajectory
 
 NO_DR = EnvConfig(domain_randomization=False)
@@ -542,12 +543,45 @@ def test_bad_constructor_arguments_raise_clear_errors():
     (lambda: InitDistribution(p_rest=1.5), "p_rest"),
     (lambda: InitDistribution(x=-0.1), "InitDistribution.x"),
     (lambda: InitDistribution(tilt=2.0), "tilt"),
+    (lambda: InitDistribution(eIx=-1.0), "InitDistribution.eIx"),
+    (lambda: InitDistribution(eIb1=float("nan")), "InitDistribution.eIb1"),
     (lambda: ActionScale(f_min=10.0, f_max=5.0), "f_max"),
     (lambda: ActionScale(M3=0.0), "M3"),
 ])
 def test_bad_config_values(make, match):
     with pytest.raises(ValueError, match=match):
         make()
+
+
+# ---- initial leaky integrals (an option beyond the paper) ----------------------------------------
+def test_initial_integrals_off_keep_the_paper_stream():
+    # the paper's distribution draws nothing extra: the same states as before the option existed
+    a = QuadVecEnv("mod", 6, seed=3)
+    b = QuadVecEnv("mod", 6, seed=3, config=EnvConfig(init_train=InitDistribution(eIx=0.0, eIb1=0.0)))
+    oa, _ = a.reset()
+    ob, _ = b.reset()
+    np.testing.assert_array_equal(oa["trans"], ob["trans"])
+    np.testing.assert_array_equal(a.eIx, 0.0)
+    np.testing.assert_array_equal(a.eIb1, 0.0)
+
+
+def test_initial_integrals_are_drawn_within_their_widths_and_observed():
+    init = InitDistribution(p_rest=1.0, eIx=2.0, eIb1=0.5)
+    cfg = EnvConfig(init_train=init, domain_randomization=False)
+    env = QuadVecEnv("mod", 400, config=cfg, seed=1)
+    obs, _ = env.reset()
+    eIx, eIb1 = env.eIx, env.eIb1
+    # every vehicle, the ones at rest included (here all), starts with its own wound-up integral
+    assert np.abs(eIx).max() <= 2.0 and np.abs(eIx).max() > 1.8
+    assert np.abs(eIb1).max() <= 0.5 and np.abs(eIb1).max() > 0.45
+    assert np.abs(eIx).min() < 0.05 and np.abs(eIx.mean(axis=0)).max() < 0.3  # uniform, centred
+    # the e3 component is clipped per component only: it is the stored integral / 3 m s
+    col = obs_layout("trans").slice("eIx").start + 2
+    np.testing.assert_allclose(obs["trans"][:, col], eIx[:, 2] / cfg.obs_scale.eIx, rtol=1e-6)
+    # and the integral then evolves from there (rest at the goal: only the leak acts)
+    env.step(hover_actions(env))
+    decay = np.exp(-cfg.alpha * cfg.dt)
+    np.testing.assert_allclose(env.eIx, eIx * decay, atol=1e-9)
 
 
 # ---- moving goals in training (an option beyond the paper) ---------------------------------------
