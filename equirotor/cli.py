@@ -207,7 +207,7 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
     g.add_argument("--ctde", dest="ctde", action="store_true", default=None,
                    help="modular: centralised critics (default)")
     g.add_argument("--dtde", dest="ctde", action="store_false", help="modular: decentralised critics")
-    p.add_argument("--seed", type=int, default=None, help="seed (default: 0)")
+    p.add_argument("--seed", type=int, default=None, help="seed (default: 0; with --demo the demo's seed, 5)")
     p.add_argument("--seeds", default=None, metavar="LIST", help="train several seeds, e.g. 0-9 or 0,3,5")
     p.add_argument("--processes", type=int, default=None,
                    help="parallel processes for --seeds (default: one per CPU core)")
@@ -257,6 +257,7 @@ def _run_train(args) -> int:
             preset = preset or DEMO["preset"]
             fields["algo"] = fields["algo"] or DEMO["algo"]
             fields["total_steps"] = fields["total_steps"] or DEMO["total_steps"]
+            fields["seed"] = DEMO["seed"] if fields["seed"] is None else fields["seed"]
             args.fly = args.fly or "figure8"
         config = make_config(preset or "mod-emlp", overrides=list(args.overrides), quick=quick, **fields)
         if args.seeds is not None:

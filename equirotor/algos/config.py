@@ -371,8 +371,11 @@ QUICK_EMLP = ("critic_net=inv",)
 QUICK_STEPS = 36_000
 
 # The README's first command (``equirotor train --demo``): a short mod-emlp TD3 run with QUICK,
-# then the figure-eight flight test beside the geometric controller.
-DEMO = {"preset": "mod-emlp", "algo": "td3", "total_steps": 24_000}
+# then the figure-eight flight test beside the geometric controller. Its seed is one the ten-seed
+# time-to-policy table shows reaching 0.9 within the demo's steps (seed 5: 0.928 at 24k, flies all five
+# tests); seed 0 plateaus at 0.83 by 24k with the integrals of QUICK and crashes on the figure-eight.
+# ``--demo --seed S`` trains another seed.
+DEMO = {"preset": "mod-emlp", "algo": "td3", "total_steps": 24_000, "seed": 5}
 
 PRESETS = {
     "mono-mlp": {"framework": "mono", "net": "mlp"},

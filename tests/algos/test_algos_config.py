@@ -128,9 +128,9 @@ def test_overrides_return_a_new_config():
 
 
 def test_demo_preset_is_valid():
-    c = make_config(DEMO["preset"], algo=DEMO["algo"], total_steps=DEMO["total_steps"], quick=True)
+    c = make_config(DEMO["preset"], algo=DEMO["algo"], total_steps=DEMO["total_steps"], seed=DEMO["seed"], quick=True)
     assert c.framework == "mod" and c.net == "emlp" and c.algo == "td3"
-    assert c.total_steps == DEMO["total_steps"]
+    assert c.total_steps == DEMO["total_steps"] and c.seed == DEMO["seed"]
 
 
 def test_quick_recipe_defaults_its_steps_and_yields_to_overrides():
