@@ -24,7 +24,7 @@
    e = -a_d / k for an effective position stiffness k [1/s^2]; the least-squares k over the steady laps
    (t > 4 s), the RMS horizontal error and what is left after removing -a_d / k:
        python bench/bench_train.py stiffness --runs runs/a runs/b ...
-   ~7.5 cm on this curve (RMS horizontal |a_d| 1.4 m/s^2) needs k of about 20 1/s^2.
+   ~7.5 cm on this curve (RMS horizontal |a_d| 1.47 m/s^2) needs k of about 20 1/s^2.
 
 Evaluation is excluded from the throughput figures (it runs every 2000 steps in training and costs
 ~1000 batched env steps of 10 vehicles).
@@ -213,8 +213,8 @@ def cmd_stiffness(args):
         sel = t > 4.0
         A, E = a[sel].ravel(), ex[sel].ravel()
         crashed = bool(np.asarray(log.crashed)[0])
-        k = -(A @ A) / (A @ E) if not crashed else float("nan")
-        rest = np.sqrt(np.mean((E + A / k) ** 2)) if not crashed else float("nan")
+        k = float("nan") if crashed else -(A @ A) / (A @ E)
+        rest = np.sqrt(np.mean((E + A / k) ** 2))  # nan when crashed
         print(f"{str(r.path)[-40:]:40s} {k:8.2f} {100 * np.sqrt(np.mean(E ** 2)):10.1f} {100 * rest:8.1f} "
               f"{'yes' if crashed else 'no':>7s}", flush=True)
 

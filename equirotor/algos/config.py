@@ -358,8 +358,9 @@ _SUB = {"td3": TD3Config, "sac": SACConfig, "ppo": PPOConfig}
 # * env.init_train.eIx = 2 m s and env.init_train.eIb1 = 1 rad s: training episodes start with wound-up
 #   leaky integrals drawn uniformly (definitions §6 starts them at 0). 2.5 s episodes never show the
 #   policy the integrals of a 30 s flight (alpha = 0.01 leaks 1 % per second), so a kept policy
-#   that held position for 5 s drifted off and crashed after 10-20 s; with these draws every measured
-#   seed reached 0.9 and flew every flight test (docs/design.md, "The quick recipe").
+#   that held position for 5 s drifted off and crashed after 10-20 s. With these draws, over ten seeds,
+#   benchmark >= 0.9 went from 3 to 6 and flights without a crash from 7 to 9 (docs/design.md,
+#   "The quick recipe").
 QUICK = ("td3.tau=0.05", "num_envs=32", "env.max_steps_train=500", "batch_size=128",
          "env.init_train.eIx=2.0", "env.init_train.eIb1=1.0")
 

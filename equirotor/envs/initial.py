@@ -121,11 +121,11 @@ def sample_initial(n: int, dist: InitDistribution, rng: np.random.Generator):
 
 
 def sample_integrals(n: int, dist: InitDistribution, rng: np.random.Generator):
-    """Initial leaky integrals (n, 4): e_Ix (3) [m s] ~ U(+-dist.eIx)^3 and e_Ib1 [rad s] ~ U(+-dist.eIb1),
-    or None (all zero, and nothing drawn, so the stream is that of the paper's distribution) when both
-    half-widths are 0."""
+    """Initial leaky integrals (n, 4): e_Ix (3) [m s] ~ U(+-dist.eIx)^3 and e_Ib1 [rad s] ~ U(+-dist.eIb1).
+    When both half-widths are 0 they are all zero and nothing is drawn, so the stream stays that of the
+    paper's distribution."""
     if dist.eIx == 0.0 and dist.eIb1 == 0.0:
-        return None
+        return np.zeros((n, 4))
     out = rng.uniform(-1.0, 1.0, size=(n, 4))
     out[:, :3] *= dist.eIx
     out[:, 3] *= dist.eIb1

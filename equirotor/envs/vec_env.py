@@ -199,9 +199,8 @@ class QuadVecEnv:
 
     def _draw_init(self, b: int) -> dict:
         st, yaw, psi_d = sample_initial(b, self._init_dist, self._rng_init)
-        eI = sample_integrals(b, self._init_dist, self._rng_init)
         return {"x": st.x, "v": st.v, "R": st.R, "W": st.Omega, "yaw": yaw, "psi_d": psi_d,
-                "eI": np.zeros((b, 4)) if eI is None else eI}
+                "eI": sample_integrals(b, self._init_dist, self._rng_init)}
 
     def _draw_params(self, b: int) -> dict:
         p = randomize_params(self.config.params, b, self._rng_dr, self.config.dr_ranges).broadcast(b)
