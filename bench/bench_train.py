@@ -17,7 +17,9 @@
        python bench/bench_train.py time-to-policy --runs runs/study/quick   # trained runs (a sweep): fly only
    Per seed: env steps and wall seconds to the first benchmark >= 0.9, the run's wall time, e_x, e_W
    and crashes of the five tests, crashes of the generalisation set; then per configuration how many
-   seeds met every target and the median wall time.
+   seeds met every target and the median wall time. The flights are made twice, by the network alone
+   and with the reference feed-forward of definitions §9 ("+ff"), one table each (``--no-feedforward``:
+   the first only). ``--out DIR`` keeps the trained run directories (DIR/<preset>-<algo>-s<seed>).
 
 3. Stiffness: why a kept policy lags the figure-eight. A policy trained on the fixed goal sees only
    errors (no reference acceleration), so on a smooth curve its horizontal error is close to
@@ -96,24 +98,29 @@ def cmd_throughput(args):
 
 
 def _summarise(run: Path, job: dict) -> dict:
-    """Fly the kept policy of the run directory ``run`` through the flight-test suite; the figures of
-    one table row (``job``: preset, algo, seed, target)."""
+    """Fly the kept policy of the run directory ``run`` through the flight-test suite (alone, and with
+    the feed-forward if ``job["feedforward"]``); the figures of one table row per mode (``job``: preset,
+    algo, seed, target)."""
     from equirotor.evaluation.policy import PolicyController
     from equirotor.evaluation.suite import FLIGHT_TESTS, GENERALISATION_TESTS, fly_suite, meets_figure8_target
 
     rows = list(csv.DictReader((run / "timing.csv").open()))
-    results = fly_suite(PolicyController.from_run(run), FLIGHT_TESTS + GENERALISATION_TESTS)
     kept = json.loads(next((run / "best").glob("actor_*.json")).read_text())
     hit = [r for r in rows if float(r["benchmark"]) >= job["target"]]
-    named, general = results[:len(FLIGHT_TESTS)], results[len(FLIGHT_TESTS):]
-    fig8 = next(r for r in named if r.test.trajectory == "figure8")
+    flights = {}
+    for ff in (False, True) if job["feedforward"] else (False,):
+        results = fly_suite(PolicyController.from_run(run, feedforward=ff), FLIGHT_TESTS + GENERALISATION_TESTS)
+        named, general = results[:len(FLIGHT_TESTS)], results[len(FLIGHT_TESTS):]
+        fig8 = next(r for r in named if r.test.trajectory == "figure8")
+        flights["+ff" if ff else "network alone"] = {
+            "named": [(r.test.label, r.metrics["ex_rmse_cm"], r.metrics["eW_rmse_degs"], r.crashed) for r in named],
+            "general_crashed": sum(r.crashed for r in general), "general_n": len(general),
+            "fig8_ok": meets_figure8_target(fig8),
+        }
     return {
         **job, "wall_s": float(rows[-1]["wall_s"]), "steps": int(rows[-1]["step"]),
         "hit_step": int(hit[0]["step"]) if hit else None, "hit_wall_s": float(hit[0]["wall_s"]) if hit else None,
-        "best": max(float(r["benchmark"]) for r in rows), "kept_step": int(kept["env_steps"]),
-        "named": [(r.test.label, r.metrics["ex_rmse_cm"], r.metrics["eW_rmse_degs"], r.crashed) for r in named],
-        "general_crashed": sum(r.crashed for r in general), "general_n": len(general),
-        "fig8_ok": meets_figure8_target(fig8),
+        "best": max(float(r["benchmark"]) for r in rows), "kept_step": int(kept["env_steps"]), "flights": flights,
     }
 
 
@@ -123,7 +130,7 @@ def _policy_run(job: dict) -> dict:
     cfg = make_config(job["preset"], algo=job["algo"], seed=job["seed"], total_steps=job["steps"],
                       overrides=job["overrides"], quick=job["quick"])
     with tempfile.TemporaryDirectory() as d:
-        run = Path(d) / "run"
+        run = Path(job["out"]) / f"{job['preset']}-{job['algo']}-s{job['seed']}" if job["out"] else Path(d) / "run"
         c0 = time.process_time()
         Trainer(cfg, run, progress=False).run()
         return {**_summarise(run, job), "cpu_s": time.process_time() - c0}
@@ -146,7 +153,7 @@ def cmd_time_to_policy(args):
 
         runs = find_runs(args.runs)
         jobs = [{"preset": r.config.get("preset") or f"{r.framework}-{r.net}", "algo": r.algo, "seed": r.seed,
-                 "path": str(r.path), "target": args.target} for r in runs]
+                 "path": str(r.path), "target": args.target, "feedforward": args.feedforward} for r in runs]
         print(f"time-to-policy of {len(jobs)} trained run directories (no training here; wall s as the runs "
               f"logged them), target benchmark {args.target}")
         work = _existing_run
@@ -156,45 +163,55 @@ def cmd_time_to_policy(args):
               f"{steps} env steps per seed, {args.processes} seeds at a time, target benchmark {args.target}, "
               f"overrides {extra}")
         jobs = [{"preset": p, "algo": a, "seed": s, "steps": steps, "overrides": extra, "target": args.target,
-                 "quick": bool(args.quick)} for p in args.presets for a in args.algos for s in args.seeds]
+                 "quick": bool(args.quick), "feedforward": args.feedforward,
+                 "out": None if args.out is None else str(args.out)}
+                for p in args.presets for a in args.algos for s in args.seeds]
         work = _policy_run
     print("per seed: env steps / wall s to the target, the run's wall s, then the kept policy (best/) on the "
           "five flight tests (e_x cm, e_W deg/s, X = crashed) and the generalisation set (crashes)")
     with mp.get_context("spawn").Pool(args.processes) as pool:
         out = pool.map(work, jobs, chunksize=1)
     configs = list(dict.fromkeys((j["preset"], j["algo"]) for j in jobs))
-    names = [n for n, *_ in out[0]["named"]]
+    for mode in out[0]["flights"]:
+        print(f"\nflights of the kept policies: {mode}")
+        _print_table(out, configs, mode, args)
+    print(f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
+
+
+def _print_table(out: list, configs: list, mode: str, args) -> None:
+    """One time-to-policy table (and its summary lines) for the flights of ``mode``."""
+    names = [n for n, *_ in out[0]["flights"][mode]["named"]]
     print(f"{'run':14s} {'seed':>4s} {'to 0.9':>14s} {'wall s':>7s} {'best':>6s} "
           + " ".join(f"{n:>15s}" for n in names) + f" {'general':>8s} {'all':>4s}")
     for preset, algo in configs:
         mine = sorted((r for r in out if r["preset"] == preset and r["algo"] == algo), key=lambda r: r["seed"])
+        fl = [r["flights"][mode] for r in mine]
         label = f"{preset} {algo}"
         good, walls = 0, []
-        for r in mine:
+        for r, f in zip(mine, fl):
             to = f"{r['hit_step']}/{r['hit_wall_s']:.0f}s" if r["hit_step"] is not None else "-"
-            cells = [f"{ex:6.1f} {ew:5.1f} {'X' if c else ' '}" for _, ex, ew, c in r["named"]]
-            ok = (r["hit_step"] is not None and not any(c for *_, c in r["named"]) and r["fig8_ok"]
-                  and r["general_crashed"] == 0 and r["wall_s"] <= args.wall_target)
+            cells = [f"{ex:6.1f} {ew:5.1f} {'X' if c else ' '}" for _, ex, ew, c in f["named"]]
+            ok = (r["hit_step"] is not None and not any(c for *_, c in f["named"]) and f["fig8_ok"]
+                  and f["general_crashed"] == 0 and r["wall_s"] <= args.wall_target)
             good += ok
             walls.append(r["wall_s"])
             print(f"{label:14s} {r['seed']:4d} {to:>14s} {r['wall_s']:7.0f} {r['best']:6.3f} " + " ".join(
-                f"{c:>15s}" for c in cells) + f" {r['general_crashed']:>3d} of {r['general_n']}" + f" {'yes' if ok else 'no':>4s}",
+                f"{c:>15s}" for c in cells) + f" {f['general_crashed']:>3d} of {f['general_n']}" + f" {'yes' if ok else 'no':>4s}",
                 flush=True)
         n = len(mine)
         counts = {
             f"benchmark >= {args.target}": sum(r["hit_step"] is not None for r in mine),
-            "no crash in the five": sum(not any(c for *_, c in r["named"]) for r in mine),
-            "no crash in the generalisation set": sum(r["general_crashed"] == 0 for r in mine),
-            "figure8 e_x <= 7.5 cm and e_W <= 20 deg/s": sum(r["fig8_ok"] for r in mine),
+            "no crash in the five": sum(not any(c for *_, c in f["named"]) for f in fl),
+            "no crash in the generalisation set": sum(f["general_crashed"] == 0 for f in fl),
+            "figure8 e_x <= 7.5 cm and e_W <= 20 deg/s": sum(f["fig8_ok"] for f in fl),
             f"wall <= {args.wall_target:.0f} s": sum(r["wall_s"] <= args.wall_target for r in mine),
         }
-        fig8 = np.array([[ex, ew] for r in mine for name, ex, ew, _ in r["named"] if name == "figure8"])
+        fig8 = np.array([[ex, ew] for f in fl for name, ex, ew, _ in f["named"] if name == "figure8"])
         flew = fig8[np.isfinite(fig8[:, 0])]
         fig8_text = (f"median figure8 over the {len(flew)} that did not crash: e_x {np.median(flew[:, 0]):.1f} cm, "
                      f"e_W {np.median(flew[:, 1]):.1f} deg/s") if len(flew) else "every figure8 flight crashed"
         print(f"{label:14s} met every target: {good} of {n} seeds; median run wall {np.median(walls):.0f} s; {fig8_text}")
         print("               " + "; ".join(f"{k}: {v} of {n}" for k, v in counts.items()))
-    print(f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
 
 
 def cmd_stiffness(args):
@@ -242,6 +259,9 @@ def main(argv=None):
     q.add_argument("--wall-target", type=float, default=300.0, help="wall seconds a seed may take")
     q.add_argument("--quick", action="store_true", help="the quick recipe (equirotor.algos.config.QUICK)")
     q.add_argument("--set", action="append", default=[])
+    q.add_argument("--no-feedforward", dest="feedforward", action="store_false",
+                   help="fly the kept policies by the network alone only (default: also with the feed-forward)")
+    q.add_argument("--out", type=Path, default=None, metavar="DIR", help="keep the trained run directories here")
     q.add_argument("--runs", nargs="+", default=None, metavar="DIR",
                    help="train nothing: fly the kept policies of these run directories (or folders, e.g. a sweep)")
     q.set_defaults(func=cmd_time_to_policy)

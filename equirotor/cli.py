@@ -177,6 +177,14 @@ def _add_fly_policy_argument(p) -> None:
     p.add_argument("--policy", type=Path, default=None, metavar="RUN_DIR",
                    help="fly the trained actors of a training run directory instead of --controller "
                    "(the table then shows the geometric controller beside it)")
+    _add_feedforward_argument(p)
+
+
+def _add_feedforward_argument(p) -> None:
+    p.add_argument("--feedforward", action="store_true",
+                   help="fly the policies with the reference feed-forward (docs/definitions.md §9): the same network in the "
+                   "frame that moves and tilts with the reference, so that it is handed the reference's acceleration; "
+                   "rows labelled +ff. Default: the network alone, as in the paper")
 
 
 def _policy_controller(args):
@@ -186,7 +194,7 @@ def _policy_controller(args):
     if not run.is_dir():
         raise ValueError(f"--policy {run}: not a directory (expected a training run directory)")
     try:
-        return PolicyController.from_run(run)
+        return PolicyController.from_run(run, feedforward=args.feedforward)
     except FileNotFoundError as e:
         raise ValueError(f"--policy {run}: {e}") from None
 
@@ -282,8 +290,9 @@ def _run_train(args) -> int:
             from .evaluation.policy import compare_with_geometric
 
             best = Path(res.run_dir) / BEST_DIR
-            rows = compare_with_geometric(best, args.fly)
-            print(f"flight test {args.fly} (best policy, {best}):")
+            rows = compare_with_geometric(best, args.fly, feedforward=(False, True))
+            print(f"flight test {args.fly} (best policy, {best}; +ff: with the reference feed-forward, "
+                  "docs/definitions.md §9):")
             print(format_metrics_table(rows, style="plain"))
             if args.demo:
                 _print_flight_suite(best)
@@ -291,18 +300,20 @@ def _run_train(args) -> int:
 
 
 def _print_flight_suite(policy_dir) -> None:
-    """One line per named flight test of the kept policy: e_x, e_Omega, crashed (the demo's summary)."""
+    """One line per named flight test of the kept policy, alone and with the reference feed-forward:
+    e_x, e_Omega, crashed (the demo's summary)."""
     from .evaluation.policy import PolicyController
     from .evaluation.suite import FLIGHT_TESTS, fly_suite
 
-    results = fly_suite(PolicyController.from_run(policy_dir), FLIGHT_TESTS)
-    print("named flight tests (best policy): e_x RMSE [cm], e_Omega RMSE [deg/s]")
-    for r in results:
-        m = r.metrics
-        state = f"CRASHED at {r.crash_time_s:.2f} s" if r.crashed else "no crash"
-        print(f"  {r.test.label:10s} e_x {m['ex_rmse_cm']:7.2f}  e_Omega {m['eW_rmse_degs']:7.2f}  {state}")
-    n = sum(r.crashed for r in results)
-    print(f"  {n} of {len(results)} crashed")
+    for ff in (False, True):
+        results = fly_suite(PolicyController.from_run(policy_dir, feedforward=ff), FLIGHT_TESTS)
+        print(f"named flight tests (best policy{' +ff' if ff else ''}): e_x RMSE [cm], e_Omega RMSE [deg/s]")
+        for r in results:
+            m = r.metrics
+            state = f"CRASHED at {r.crash_time_s:.2f} s" if r.crashed else "no crash"
+            print(f"  {r.test.label:10s} e_x {m['ex_rmse_cm']:7.2f}  e_Omega {m['eW_rmse_degs']:7.2f}  {state}")
+        n = sum(r.crashed for r in results)
+        print(f"  {n} of {len(results)} crashed")
 
 
 # -- sweep (grids of training runs; implementation in equirotor.sweep) -----------------------------
@@ -479,6 +490,7 @@ def add_stress_parser(subparsers) -> argparse.ArgumentParser:
                    help="registered baseline controller, or 'none' (default: geometric)")
     p.add_argument("--no-saturate", action="store_true", help="no motor saturation (reference-code behaviour)")
     p.add_argument("--json", action="store_true", help="print only one JSON object with every result")
+    _add_feedforward_argument(p)
     p.add_argument("--list-conditions", action="store_true", help="list the conditions and their magnitudes, then exit")
     p.set_defaults(func=_run_stress)
     return p
@@ -503,7 +515,8 @@ def _run_stress(args) -> int:
                           saturate=not args.no_saturate, seed=args.seed,
                           trajectory_params=tuple(_trajectory_params(args).items()))
     progress = (lambda line: print(line, file=sys.stderr, flush=True)) if sys.stderr.isatty() else None
-    report = stress_runs(args.run_dirs, config, conditions=args.conditions, baseline=baseline, progress=progress)
+    report = stress_runs(args.run_dirs, config, conditions=args.conditions, baseline=baseline, progress=progress,
+                         feedforward=args.feedforward)
     print(report.to_json() if args.json else report.format_table())
     return 0
 
@@ -520,6 +533,7 @@ def _add_flight_test_arguments(p) -> None:
     _add_param_argument(p)
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="flight length in seconds (default: the trajectory's own, 30 s for figure8)")
+    _add_feedforward_argument(p)
 
 
 def add_evaluate_parser(subparsers) -> argparse.ArgumentParser:
@@ -554,7 +568,7 @@ def _run_evaluate(args) -> int:
     trajectory = _trajectory(args)
     runs = find_runs(_expand_sweep_dirs(args.run_dirs)[0]) if args.run_dirs else []
     ev = evaluate_runs(runs, trajectory=trajectory, duration=args.duration, saturate=not args.no_saturate,
-                       progress=lambda msg: print(msg, file=sys.stderr))
+                       progress=lambda msg: print(msg, file=sys.stderr), feedforward=args.feedforward)
     out = args.out if args.out is not None else default_out_dir(runs)
     paths = ev.save(out, paper=args.paper)
     figures = []
@@ -620,7 +634,8 @@ def _run_report(args) -> int:
     path = build_report(runs, out, trajectory=trajectory, duration=args.duration, title=args.title,
                         column=args.column, timeseries=not args.no_timeseries,
                         progress=lambda msg: print(msg, file=sys.stderr),
-                        tables=[t for s in sweeps for t in s.grid_table()], extra_trajectories=extra)
+                        tables=[t for s in sweeps for t in s.grid_table()], extra_trajectories=extra,
+                        feedforward=args.feedforward)
     print(f"report: {path} ({path.stat().st_size / 1e6:.1f} MB, self-contained)")
     return 0
 

@@ -153,8 +153,8 @@ class _PolicyBatch(PolicyController):
             if _scales(m) != _scales(base):
                 raise ValueError("batched policies must share framework, scales and integral rates")
         super().__init__(base.actors, base.framework, base.action_scale, base.obs_scale, base.alpha, base.beta,
-                         name=base.name)
-        self.members = list(members)
+                         feedforward=base.feedforward)
+        self.name, self.members = base.name, list(members)
 
     def actions(self, obs: dict) -> dict:
         n = next(iter(obs.values())).shape[0]
@@ -170,7 +170,7 @@ class _PolicyBatch(PolicyController):
 
 
 def _scales(c: PolicyController) -> tuple:
-    return (c.framework, c.action_scale, c.obs_scale, c.alpha, c.beta)
+    return (c.framework, c.action_scale, c.obs_scale, c.alpha, c.beta, c.feedforward)
 
 
 def _compatible_batches(controllers: list) -> list[list[int]]:
@@ -195,8 +195,13 @@ def _fly_one(label, run, controller, trajectory, fly_kw) -> FlownRun:
     return FlownRun(label, run, log, flight_metrics(log))
 
 
-def _fly_group(group: RunGroup, trajectory, fly_kw, batch: bool) -> list[FlownRun]:
-    controllers = [r.controller() for r in group.runs]
+def _row_label(label: str, feedforward: bool) -> str:
+    return f"{label} +ff" if feedforward else label
+
+
+def _fly_group(group: RunGroup, trajectory, fly_kw, batch: bool, feedforward: bool = False) -> list[FlownRun]:
+    controllers = [r.controller(feedforward=feedforward) for r in group.runs]
+    label = _row_label(group.label, feedforward)
     out: list = [None] * len(controllers)
     dts = [r.dt() for r in group.runs]
     by_dt: dict = {}
@@ -215,11 +220,11 @@ def _fly_group(group: RunGroup, trajectory, fly_kw, batch: bool) -> list[FlownRu
                 if log is not None:
                     for v, i in enumerate(members):
                         one = log.take(v)
-                        one.meta.update(controller=group.label, run=str(group.runs[i].path), n=1)
-                        out[i] = FlownRun(group.label, group.runs[i], one, flight_metrics(one))
+                        one.meta.update(controller=label, run=str(group.runs[i].path), n=1)
+                        out[i] = FlownRun(label, group.runs[i], one, flight_metrics(one))
                     continue
             for i in members:
-                out[i] = _fly_one(group.label, group.runs[i], _PolicyBatch([controllers[i]]), trajectory, kw)
+                out[i] = _fly_one(label, group.runs[i], _PolicyBatch([controllers[i]]), trajectory, kw)
                 if out[i].log is not None:
                     out[i].log.meta["run"] = str(group.runs[i].path)
     return out
@@ -235,6 +240,7 @@ class Evaluation:
     saturate: bool
     rows: list
     trajectory_params: dict = field(default_factory=dict)
+    feedforward: bool = False
 
     @property
     def baseline(self) -> TableRow:
@@ -252,7 +258,8 @@ class Evaluation:
     def title(self) -> str:
         params = "".join(f", {k} = {v:g}" for k, v in _non_default(self.trajectory, self.trajectory_params).items())
         return (f"Flight test '{self.trajectory}'{params}: {self.duration:.2f} s at 200 Hz, nominal vehicle, "
-                f"motor saturation {'on' if self.saturate else 'off'}")
+                f"motor saturation {'on' if self.saturate else 'off'}"
+                + (", policies with the reference feed-forward (+ff)" if self.feedforward else ""))
 
     def table(self, style: str = "plain", paper: bool = False) -> str:
         return format_evaluation_table(self.with_paper_rows() if paper else self.rows, style=style)
@@ -308,7 +315,7 @@ class Evaluation:
             }
         return {
             "trajectory": self.trajectory, "trajectory_params": dict(self.trajectory_params),
-            "duration_s": self.duration, "saturate": self.saturate,
+            "duration_s": self.duration, "saturate": self.saturate, "feedforward": self.feedforward,
             "metric_keys": list(METRIC_KEYS), "units": dict(METRIC_UNITS),
             "rows": {r.label: clean(r.mean) for r in rows},
             "std": {r.label: clean(r.std) for r in rows},
@@ -403,7 +410,8 @@ def default_out_dir(runs) -> Path:
 
 
 def evaluate_runs(runs=(), trajectory="figure8", duration: float | None = None, params: QuadParams | None = None,
-                  saturate: bool = True, baseline: str = "geometric", batch: bool = True, progress=None) -> Evaluation:
+                  saturate: bool = True, baseline: str = "geometric", batch: bool = True, progress=None,
+                  feedforward: bool = False) -> Evaluation:
     """Fly the baseline and every run on ``trajectory`` and build the table rows.
 
     Args:
@@ -415,6 +423,8 @@ def evaluate_runs(runs=(), trajectory="figure8", duration: float | None = None, 
         baseline: registered controller flown as the baseline row (default "geometric", definitions §8).
         batch: fly the seeds of a configuration as one batch of vehicles (identical results, faster).
         progress: optional callable(str) told what is being flown.
+        feedforward: fly the policies with the reference feed-forward (definitions §9; rows
+            labelled "+ff"); the baseline is flown as it is.
     """
     traj = get_trajectory(trajectory)
     params = QuadParams() if params is None else params
@@ -434,12 +444,12 @@ def evaluate_runs(runs=(), trajectory="figure8", duration: float | None = None, 
                      n_crashed=int(base.crashed))]
     for g in groups:
         say(f"flying {g.label}: {g.n} run(s)")
-        flights = _fly_group(g, traj, fly_kw, batch)
+        flights = _fly_group(g, traj, fly_kw, batch, feedforward)
         counted = [f.metrics for f in flights if f.counted]
         mean, std = aggregate_metrics(counted)
-        rows.append(TableRow(label=g.row_label, kind="policy", mean=mean, std=std, n=len(counted),
+        rows.append(TableRow(label=_row_label(g.row_label, feedforward), kind="policy", mean=mean, std=std, n=len(counted),
                              n_failed=sum(not f.ok for f in flights), group=g, flights=flights, notes=list(g.notes),
                              n_crashed=sum(f.crashed for f in flights)))
     used = base.log.meta["duration"]
     return Evaluation(trajectory=traj.name, duration=float(used), saturate=bool(saturate), rows=rows,
-                      trajectory_params=traj.params())
+                      trajectory_params=traj.params(), feedforward=bool(feedforward))

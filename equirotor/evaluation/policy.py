@@ -12,12 +12,16 @@ Per control step ``ctrl(state, ref, dt)`` reproduces exactly what the training e
     3. the deterministic actors (TD3 actor / mean of a stochastic actor);
     4. normalised actions -> commanded (f, M) by the env's :class:`ActionScale` (the modular tau ->
        (M1, M2) conversion included).
+With ``feedforward=True`` all of this runs in the reference's tilted frame
+(:mod:`equirotor.control.feedforward`, definitions §9): the same policy, handed the reference's
+acceleration by a change of frame, tracks moving references without the lag of a fixed-goal policy.
 """
 from __future__ import annotations
 
 import numpy as np
 import torch
 
+from ..control.feedforward import feed_forward
 from ..dynamics.state import QuadState
 from ..envs.actions import ActionScale
 from ..envs.integrals import leaky_update
@@ -51,17 +55,22 @@ class PolicyController:
         action_scale: the env's :class:`ActionScale` used in training.
         obs_scale: the env's :class:`ObsScale` used in training.
         alpha, beta: leak rates of the integrals [1/s] used in training.
-        name: label in flight logs / tables.
+        name: label in flight logs / tables (" +ff" is appended with ``feedforward``).
+        feedforward: fly in the reference frame of :mod:`equirotor.control.feedforward` (off: the
+            paper's controller, the network alone; identical on a fixed goal).
     """
 
     def __init__(self, actors: dict, framework: str, action_scale: ActionScale = ActionScale(),
-                 obs_scale: ObsScale = ObsScale(), alpha: float = 0.01, beta: float = 0.05, name: str = "policy"):
+                 obs_scale: ObsScale = ObsScale(), alpha: float = 0.01, beta: float = 0.05, name: str = "policy",
+                 feedforward: bool = False):
         if framework not in AGENTS:
             raise ValueError(f"framework must be one of {sorted(AGENTS)}, got {framework!r}")
         missing = [a for a in AGENTS[framework] if a not in actors]
         if missing:
             raise ValueError(f"actors lacks agents {missing} of framework {framework!r}")
-        self.actors, self.framework, self.name = dict(actors), framework, name
+        self.feedforward = bool(feedforward)
+        self.actors, self.framework = dict(actors), framework
+        self.name = f"{name} +ff" if self.feedforward else name
         # EMLP actors build their fused weights once for the whole flight (version checked, so a
         # later in-place change of the weights is still seen); a no-op for the other families
         self._weight_cache = keep_cached_weights(*self.actors.values())
@@ -72,7 +81,7 @@ class PolicyController:
         self._started = False
 
     @classmethod
-    def from_run(cls, run_dir, name: str | None = None) -> "PolicyController":
+    def from_run(cls, run_dir, name: str | None = None, feedforward: bool = False) -> "PolicyController":
         actors, meta = load_actors(run_dir)
         m = next(iter(meta.values()))
         fw = m["build_spec"]["framework"]
@@ -81,7 +90,7 @@ class PolicyController:
         label = name or f"{fw}-{m['build_spec']['family']} {m.get('algo', '')}".strip()
         if name is None and m.get("env_steps") is not None:
             label += f" @{int(m['env_steps'])}"
-        return cls(actors, fw, scale, obs_scale, m["alpha"], m["beta"], name=label)
+        return cls(actors, fw, scale, obs_scale, m["alpha"], m["beta"], name=label, feedforward=feedforward)
 
     def reset(self, n: int, rng: np.random.Generator | None = None) -> None:
         self._eIx = np.zeros((int(n), 3))
@@ -112,21 +121,29 @@ class PolicyController:
         return observe_from(ne, self.framework)
 
     def __call__(self, state: QuadState, ref: Reference, dt: float):
+        if self.feedforward:
+            return feed_forward(self._wrench, state, ref, dt)
+        return self._wrench(state, ref, dt)
+
+    def _wrench(self, state: QuadState, ref: Reference, dt: float):
         act = self.actions(self.observe(state, ref, dt))
         if self.framework == "mono":
             return self.action_scale.mono_wrench(act["mono"])
         return self.action_scale.modular_wrench(act["trans"], act["yaw"], state.R, state.Omega)
 
 
-def compare_with_geometric(run_dir, trajectory="figure8", **fly_kwargs) -> dict:
+def compare_with_geometric(run_dir, trajectory="figure8", feedforward=(False,), **fly_kwargs) -> dict:
     """{name: flight metrics (definitions §8) and :func:`~equirotor.evaluation.metrics.crash_summary`} of the run's
     policy and the geometric controller on the same flight test (rows for
-    :func:`equirotor.evaluation.format_metrics_table`, which then shows a "crashed" column)."""
+    :func:`equirotor.evaluation.format_metrics_table`, which then shows a "crashed" column).
+    ``feedforward``: the policy's rows, one per value (False: the network alone, True: with the
+    reference feed-forward)."""
     def flown(controller):
         log = fly(controller, trajectory, **fly_kwargs)
         return {**flight_metrics(log), **crash_summary(log)}
 
-    ctrl = PolicyController.from_run(run_dir)
     rows = {"geometric": flown("geometric")}
-    rows[ctrl.name] = flown(ctrl)
+    for ff in feedforward:
+        ctrl = PolicyController.from_run(run_dir, feedforward=ff)
+        rows[ctrl.name] = flown(ctrl)
     return rows

@@ -347,7 +347,7 @@ def render_report(evaluation: Evaluation, groups=(), title: str | None = None, c
 def build_report(runs=(), out_path="report.html", trajectory="figure8", duration: float | None = None,
                  evaluation: Evaluation | None = None, title: str | None = None, column: str = "return_mean",
                  weight: float = EMA_WEIGHT, timeseries: bool = True, max_points: int = MAX_3D_POINTS,
-                 progress=None, tables=(), extra_trajectories=()) -> Path:
+                 progress=None, tables=(), extra_trajectories=(), feedforward: bool = False) -> Path:
     """Evaluate ``runs`` (unless ``evaluation`` is given) and write the report page to ``out_path``.
 
     Args:
@@ -363,12 +363,14 @@ def build_report(runs=(), out_path="report.html", trajectory="figure8", duration
             sweep's grid here).
         extra_trajectories: further flight tests (e.g. ("circle", "hover")), one table each, of
             ``duration`` too (None: each trajectory's own).
+        feedforward: fly the policies with the reference feed-forward (:func:`evaluate_runs`).
     """
     infos = find_runs(list(runs)) if runs else []
     groups = group_runs(infos)
     if evaluation is None:
-        evaluation = evaluate_runs(infos, trajectory=trajectory, duration=duration, progress=progress)
-    extra = [evaluate_runs(infos, trajectory=t, duration=duration, progress=progress)
+        evaluation = evaluate_runs(infos, trajectory=trajectory, duration=duration, progress=progress,
+                                   feedforward=feedforward)
+    extra = [evaluate_runs(infos, trajectory=t, duration=duration, progress=progress, feedforward=feedforward)
              for t in extra_trajectories if t != trajectory]
     page = render_report(evaluation, groups, title=title, column=column, weight=weight, timeseries=timeseries,
                          max_points=max_points, tables=tables, extra=extra)

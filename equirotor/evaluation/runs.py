@@ -137,12 +137,13 @@ class RunInfo:
         """Control step the actors were trained with [s] (their sidecars' ``dt``; 0.005 if absent)."""
         return self.rundir.dt()
 
-    def controller(self):
-        """The run's trained policy as a controller (:class:`PolicyController`), labelled :attr:`label`."""
+    def controller(self, feedforward: bool = False):
+        """The run's trained policy as a controller (:class:`PolicyController`), labelled :attr:`label`
+        (with the reference feed-forward of definitions §9 if ``feedforward``)."""
         if not self.has_actors:
             raise ValueError(f"run {str(self.path)!r} has no actor_<agent>.json / .pt files (training not started?)")
         try:
-            return PolicyController.from_run(self.path, name=self.label)
+            return PolicyController.from_run(self.path, name=self.label, feedforward=feedforward)
         except (FileNotFoundError, KeyError) as e:
             raise ValueError(f"cannot load the actors of run {str(self.path)!r}: {e}") from None
         except RuntimeError as e:  # torch: the saved weights do not fit the network the sidecar describes

@@ -77,6 +77,14 @@ def test_cli_train_then_fly_policy(tmp_path, capsys):
                "--out", str(tmp_path / "g.npz")])
     table = capsys.readouterr().out
     assert rc == 0 and "geometric" in table and "mod-mlp" in table
+    # with the reference feed-forward (definitions §9): labelled +ff; on a fixed goal it changes nothing
+    rc = main(["fly", "--policy", str(out), "--trajectory", "hover", "--duration", "0.25", "--feedforward",
+               "--out", str(tmp_path / "h.npz")])
+    table_ff = capsys.readouterr().out
+    assert rc == 0 and "+ff" in table_ff
+    rc = main(["fly", "--policy", str(out), "--trajectory", "hover", "--duration", "0.25", "--feedforward",
+               "--json", "--out", str(tmp_path / "h.npz")])
+    assert rc == 0 and json.loads(capsys.readouterr().out)["ex_rmse_cm"] == pytest.approx(metrics["ex_rmse_cm"], rel=1e-9)
     # resume to a longer total continues the same run directory
     rc = main(["train", "--resume", str(out), "--steps", "400", "--no-progress"])
     assert rc == 0 and "400 env steps" in capsys.readouterr().out

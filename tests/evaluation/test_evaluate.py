@@ -218,6 +218,26 @@ def test_evaluate_runs_rows_aggregate_the_per_seed_flights(runs_root):
     assert math.isnan(ev.rows[1].std["ex_rmse_cm"])  # one seed: no std
 
 
+def test_evaluate_with_the_feedforward(runs_root):
+    """--feedforward flies the same policies in the reference frame (definitions §9): rows labelled
+    +ff, batched flights still equal single ones, identical to the plain flights on a fixed goal, not
+    on the figure-eight; the baseline is flown as it is."""
+    runs = [runs_root / "mod-emlp-td3-s0", runs_root / "mod-emlp-td3-s1"]
+    ff = evaluate_runs(runs, trajectory="figure8", duration=0.5, feedforward=True)
+    plain = evaluate_runs(runs, trajectory="figure8", duration=0.5)
+    assert [r.label for r in ff.rows] == [BASELINE_LABEL, "Mod-EMLP (TD3), n=2 +ff"]
+    assert ff.rows[0].mean == pytest.approx(plain.rows[0].mean, rel=1e-12)
+    assert ff.rows[1].mean["ex_rmse_cm"] != pytest.approx(plain.rows[1].mean["ex_rmse_cm"], rel=1e-6)
+    assert ff.to_dict()["feedforward"] is True and "feed-forward" in ff.title()
+    for f in ff.rows[1].flights:
+        alone = flight_metrics(fly(PolicyController.from_run(f.run.path, feedforward=True), "figure8", duration=0.5))
+        assert f.metrics["ex_rmse_cm"] == pytest.approx(alone["ex_rmse_cm"], rel=1e-9)
+    hover_ff = evaluate_runs(runs, trajectory="hover", duration=0.3, feedforward=True)
+    hover = evaluate_runs(runs, trajectory="hover", duration=0.3)
+    for k in METRIC_KEYS:
+        assert hover_ff.rows[1].mean[k] == pytest.approx(hover.rows[1].mean[k], rel=1e-9, abs=1e-12), k
+
+
 def test_a_diverging_seed_is_counted_and_left_out(runs_root, tmp_path):
     root = tmp_path / "runs"
     shutil.copytree(runs_root / "mod-emlp-td3-s0", root / "s0")

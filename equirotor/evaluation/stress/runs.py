@@ -13,10 +13,10 @@ from .report import StressReport
 from .runner import run_stress
 
 
-def load_policies(run_dirs) -> dict:
+def load_policies(run_dirs, feedforward: bool = False) -> dict:
     """{label: PolicyController} of training run directories (labels from the runs' sidecars; the run
-    directory's name is appended where two labels coincide). Raises ValueError for a missing directory
-    or one without actors."""
+    directory's name is appended where two labels coincide; ``feedforward``: with the reference
+    feed-forward, labels ending " +ff"). Raises ValueError for a missing directory or one without actors."""
     if isinstance(run_dirs, (str, Path)):
         run_dirs = [run_dirs]
     loaded = []
@@ -25,7 +25,7 @@ def load_policies(run_dirs) -> dict:
         if not p.is_dir():
             raise ValueError(f"run directory {str(p)!r} does not exist")
         try:
-            ctrl = PolicyController.from_run(p)
+            ctrl = PolicyController.from_run(p, feedforward=feedforward)
         except FileNotFoundError as e:
             raise ValueError(str(e)) from None
         except (RuntimeError, KeyError, json.JSONDecodeError) as e:
@@ -54,9 +54,10 @@ def _check_run_dt(run_dir: Path, dt: float) -> None:
 
 
 def stress_runs(run_dirs, config: StressConfig = StressConfig(), conditions=None,
-                baseline: str | None = "geometric", progress=None) -> StressReport:
+                baseline: str | None = "geometric", progress=None, feedforward: bool = False) -> StressReport:
     """Stress-test the policies of ``run_dirs`` beside the ``baseline`` controller (a registered
-    name, built for the nominal vehicle; None for no baseline). ``progress`` as in :func:`run_stress`."""
+    name, built for the nominal vehicle; None for no baseline). ``progress`` as in :func:`run_stress`;
+    ``feedforward``: fly the policies with the reference feed-forward (definitions §9)."""
     if isinstance(run_dirs, (str, Path)):
         run_dirs = [run_dirs]
     run_dirs = list(run_dirs)
@@ -66,7 +67,7 @@ def stress_runs(run_dirs, config: StressConfig = StressConfig(), conditions=None
     ctrls = {}
     if baseline is not None:
         ctrls[baseline] = baseline
-    policies = load_policies(run_dirs)
+    policies = load_policies(run_dirs, feedforward)
     for d in run_dirs:
         _check_run_dt(Path(d), config.dt)
     for label, c in policies.items():
