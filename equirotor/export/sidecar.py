@@ -3,7 +3,8 @@ build the observations the actors expect and to turn their actions into a wrench
 
 Top-level keys (all present for every format; :data:`SIDECAR_KEYS`):
     format, framework, family, agents, files, actors, wrench, observation, normalisation, frames,
-    units, action_scaling, integrals, errors, numerics, parity, source, versions.
+    units, action_scaling, integrals, errors, numerics, parity, source, versions, control_rate_hz,
+    pipeline, feedforward (the optional reference feed-forward of definitions §9, as equations).
 """
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ SIDECAR_VERSION = 1
 SIDECAR_KEYS = (
     "sidecar_version", "format", "framework", "family", "agents", "files", "actors", "wrench", "observation",
     "normalisation", "frames", "units", "action_scaling", "integrals", "errors", "numerics", "parity",
-    "source", "versions", "control_rate_hz", "pipeline",
+    "source", "versions", "control_rate_hz", "pipeline", "feedforward",
 )
 
 _FRAMES = {
@@ -33,6 +34,18 @@ _FRAMES = {
     "Omega": "angular velocity of the body, resolved in the BODY frame [rad/s]",
     "tau": "the translational module's fictitious moment, an INERTIAL vector kept perpendicular to b3",
     "M": "body moments (M1, M2, M3) [N m], body frame; f is the total thrust [N] along -b3",
+}
+_FEEDFORWARD = {
+    "optional": "the actors need none of this; with it they track moving references without lag (equirotor "
+                "--feedforward, docs/definitions.md §9); on a fixed goal it changes nothing",
+    "frame": "u = g e3 - a_d (g = 9.81 m/s^2, e3 down), g' = |u|, n = u / g'; R_f = I + K + K^2 / (1 + n_3) with "
+             "K the skew matrix of k = e3 x n (the smallest rotation taking e3 to n); w = vee(dR_f/dt R_f^T), "
+             "with dn/dt = -(I - n n^T) j_d / g'",
+    "state": "before computing the errors, replace x by R_f^T (x - x_d), v by R_f^T (v - v_d - w x (x - x_d)), "
+             "R by R_f^T R, Omega by Omega - R^T w (R as measured), the reference by a fixed goal at the origin with "
+             "b1d -> R_f^T b1d and its rate -> R_f^T (d/dt b1d - w x b1d); then build the observations as usual",
+    "wrench": "multiply the thrust f by g' / g; use the moments M as they are",
+    "valid": "a_d[2] < g (the thrust axis above the horizontal)",
 }
 _UNITS = {"length": "m", "time": "s", "mass": "kg", "force": "N", "moment": "N m", "angle": "rad",
           "angular_velocity": "rad/s", "inertia": "kg m^2",
@@ -181,6 +194,7 @@ def build_sidecar(*, fmt: str, framework: str, family: str, agents: tuple, files
         "versions": versions,
         "control_rate_hz": 1.0 / cfg.dt,
         "pipeline": _pipeline(framework),
+        "feedforward": _FEEDFORWARD,
     }
 
 
