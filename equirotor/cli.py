@@ -300,20 +300,19 @@ def _run_train(args) -> int:
 
 
 def _print_flight_suite(policy_dir) -> None:
-    """One line per named flight test of the kept policy, alone and with the reference feed-forward:
-    e_x, e_Omega, crashed (the demo's summary)."""
+    """One line per named flight test of the kept policy with the reference feed-forward: e_x, e_Omega,
+    crashed (the demo's summary; its figure-eight table above has the network alone too)."""
     from .evaluation.policy import PolicyController
     from .evaluation.suite import FLIGHT_TESTS, fly_suite
 
-    for ff in (False, True):
-        results = fly_suite(PolicyController.from_run(policy_dir, feedforward=ff), FLIGHT_TESTS)
-        print(f"named flight tests (best policy{' +ff' if ff else ''}): e_x RMSE [cm], e_Omega RMSE [deg/s]")
-        for r in results:
-            m = r.metrics
-            state = f"CRASHED at {r.crash_time_s:.2f} s" if r.crashed else "no crash"
-            print(f"  {r.test.label:10s} e_x {m['ex_rmse_cm']:7.2f}  e_Omega {m['eW_rmse_degs']:7.2f}  {state}")
-        n = sum(r.crashed for r in results)
-        print(f"  {n} of {len(results)} crashed")
+    results = fly_suite(PolicyController.from_run(policy_dir, feedforward=True), FLIGHT_TESTS)
+    print("named flight tests (best policy +ff): e_x RMSE [cm], e_Omega RMSE [deg/s]")
+    for r in results:
+        m = r.metrics
+        state = f"CRASHED at {r.crash_time_s:.2f} s" if r.crashed else "no crash"
+        print(f"  {r.test.label:10s} e_x {m['ex_rmse_cm']:7.2f}  e_Omega {m['eW_rmse_degs']:7.2f}  {state}")
+    n = sum(r.crashed for r in results)
+    print(f"  {n} of {len(results)} crashed")
 
 
 # -- sweep (grids of training runs; implementation in equirotor.sweep) -----------------------------

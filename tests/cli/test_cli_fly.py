@@ -171,7 +171,7 @@ def test_fly_table_of_a_policy_that_crashes(tmp_path, capsys, monkeypatch):
         def __call__(self, state, ref, dt):
             return np.zeros(state.n), np.zeros((state.n, 3))
 
-    monkeypatch.setattr(P.PolicyController, "from_run", classmethod(lambda cls, run: Falling()))
+    monkeypatch.setattr(P.PolicyController, "from_run", classmethod(lambda cls, run, **kw: Falling()))
     rc = main(["fly", "--policy", str(tmp_path), "--trajectory", "hover", "--duration", "2",
                "--out", str(tmp_path / "f.npz")])
     assert rc == 0
