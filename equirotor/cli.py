@@ -230,8 +230,8 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true",
                    help="the quick recipe (equirotor.algos.config.QUICK, docs/design.md): TD3 target rate 0.05, "
                    "32 vehicles with 2.5 s training episodes starting with random leaky integrals, batch 128, "
-                   "invariant critics behind emlp actors; "
-                   "36k env steps unless --steps is given")
+                   "invariant critics behind emlp actors, one cosine learning-rate decay; "
+                   "24k env steps unless --steps is given")
     p.add_argument("--demo", action="store_true",
                    help="the README's first command: a short mod-emlp TD3 run with --quick, then --fly figure8")
     p.add_argument("--fly", nargs="?", const="figure8", default=None, metavar="TRAJECTORY",

@@ -361,22 +361,25 @@ _SUB = {"td3": TD3Config, "sac": SACConfig, "ppo": PPOConfig}
 #   that held position for 5 s drifted off and crashed after 10-20 s. With these draws, over ten seeds,
 #   benchmark >= 0.9 went from 3 to 6 and flights without a crash from 7 to 9 (docs/design.md,
 #   "The quick recipe").
+# * lr_restarts = 1 with 24k env steps (QUICK_STEPS): one cosine decay of the learning rates over the
+#   run instead of three warm restarts (the first two cycles of a 36k run ended at 5k and 15k env
+#   steps, and learning began only after the second restart). Over ten seeds: benchmark >= 0.9
+#   unchanged, learning from ~14k instead of ~18k env steps, wall time two-thirds.
 QUICK = ("td3.tau=0.05", "num_envs=32", "env.max_steps_train=500", "batch_size=128",
-         "env.init_train.eIx=2.0", "env.init_train.eIb1=1.0")
+         "env.init_train.eIx=2.0", "env.init_train.eIb1=1.0", "lr_restarts=1")
 
 # added to QUICK when the actors are emlp: the critics become the invariant-feature family (mlp and inv
 # presets keep their own critics, so the frameworks differ only where the paper's do)
 QUICK_EMLP = ("critic_net=inv",)
 
 # env steps of a quick run when no --steps is given (the recipe's budget: minutes on two cores)
-QUICK_STEPS = 36_000
+QUICK_STEPS = 24_000
 
 # The README's first command (``equirotor train --demo``): a short mod-emlp TD3 run with QUICK,
-# then the figure-eight flight test beside the geometric controller. Its seed is one the ten-seed
-# time-to-policy table shows reaching 0.9 within the demo's steps (seed 5: 0.928 at 24k, flies all five
-# tests); seed 0 plateaus at 0.83 by 24k with the integrals of QUICK and crashes on the figure-eight.
-# ``--demo --seed S`` trains another seed.
-DEMO = {"preset": "mod-emlp", "algo": "td3", "total_steps": 24_000, "seed": 5}
+# then the figure-eight flight test beside the geometric controller: the quick recipe at its own budget.
+# Its seed is one the ten-seed time-to-policy table shows reaching 0.9 (seed 5: 0.935, flies all five
+# tests); seed 0 peaks at 0.87. ``--demo --seed S`` trains another seed.
+DEMO = {"preset": "mod-emlp", "algo": "td3", "total_steps": QUICK_STEPS, "seed": 5}
 
 PRESETS = {
     "mono-mlp": {"framework": "mono", "net": "mlp"},
