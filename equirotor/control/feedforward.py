@@ -40,10 +40,16 @@ import numpy as np
 from ..dynamics import QuadParams, QuadState
 from ..tasks import Reference
 
-__all__ = ["ReferenceFrame", "reference_frame", "to_reference_frame", "feed_forward", "FeedForward", "GRAVITY"]
+__all__ = ["ReferenceFrame", "reference_frame", "to_reference_frame", "feed_forward", "FeedForward", "GRAVITY",
+           "feedforward_label"]
 
 GRAVITY = QuadParams().g
 """The gravitational acceleration [m/s^2] the frame uses (definitions §2; not a vehicle parameter)."""
+
+
+def feedforward_label(name: str, feedforward: bool = True) -> str:
+    """The label of a controller flown with the feed-forward (``<name> +ff``), or ``name`` unchanged."""
+    return f"{name} +ff" if feedforward else name
 
 
 @dataclass
@@ -69,7 +75,7 @@ def reference_frame(ref: Reference, g: float = GRAVITY) -> ReferenceFrame:
 
     Raises ValueError if a reference needs the thrust axis at or past horizontal (its vertical
     acceleration, e3 down, reaches g), where the frame is undefined."""
-    u = -np.asarray(ref.a_d, dtype=np.float64).copy()
+    u = -np.asarray(ref.a_d, dtype=np.float64)
     u[:, 2] += g
     if np.any(~(u[:, 2] > 0.0)):
         raise ValueError(f"reference feed-forward: the reference's vertical acceleration a_d[2] (e3 down) must be "
@@ -125,7 +131,7 @@ class FeedForward:
 
     def __init__(self, controller, g: float = GRAVITY):
         self.controller, self.g = controller, float(g)
-        self.name = f"{getattr(controller, 'name', 'controller')} +ff"
+        self.name = feedforward_label(getattr(controller, "name", "controller"))
 
     def reset(self, n: int, rng: np.random.Generator | None = None) -> None:
         if hasattr(self.controller, "reset"):

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..control.feedforward import feedforward_label
 from ..dynamics import QuadParams
 from ..tasks import get_trajectory
 from ..tasks.trajectories import PARAMETERS
@@ -195,13 +196,9 @@ def _fly_one(label, run, controller, trajectory, fly_kw) -> FlownRun:
     return FlownRun(label, run, log, flight_metrics(log))
 
 
-def _row_label(label: str, feedforward: bool) -> str:
-    return f"{label} +ff" if feedforward else label
-
-
 def _fly_group(group: RunGroup, trajectory, fly_kw, batch: bool, feedforward: bool = False) -> list[FlownRun]:
     controllers = [r.controller(feedforward=feedforward) for r in group.runs]
-    label = _row_label(group.label, feedforward)
+    label = feedforward_label(group.label, feedforward)
     out: list = [None] * len(controllers)
     dts = [r.dt() for r in group.runs]
     by_dt: dict = {}
@@ -447,8 +444,8 @@ def evaluate_runs(runs=(), trajectory="figure8", duration: float | None = None, 
         flights = _fly_group(g, traj, fly_kw, batch, feedforward)
         counted = [f.metrics for f in flights if f.counted]
         mean, std = aggregate_metrics(counted)
-        rows.append(TableRow(label=_row_label(g.row_label, feedforward), kind="policy", mean=mean, std=std, n=len(counted),
-                             n_failed=sum(not f.ok for f in flights), group=g, flights=flights, notes=list(g.notes),
+        rows.append(TableRow(label=feedforward_label(g.row_label, feedforward), kind="policy", mean=mean, std=std,
+                             n=len(counted), n_failed=sum(not f.ok for f in flights), group=g, flights=flights, notes=list(g.notes),
                              n_crashed=sum(f.crashed for f in flights)))
     used = base.log.meta["duration"]
     return Evaluation(trajectory=traj.name, duration=float(used), saturate=bool(saturate), rows=rows,

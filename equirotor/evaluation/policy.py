@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ..control.feedforward import feed_forward
+from ..control.feedforward import feed_forward, feedforward_label
 from ..dynamics.state import QuadState
 from ..envs.actions import ActionScale
 from ..envs.integrals import leaky_update
@@ -70,7 +70,7 @@ class PolicyController:
             raise ValueError(f"actors lacks agents {missing} of framework {framework!r}")
         self.feedforward = bool(feedforward)
         self.actors, self.framework = dict(actors), framework
-        self.name = f"{name} +ff" if self.feedforward else name
+        self.name = feedforward_label(name, self.feedforward)
         # EMLP actors build their fused weights once for the whole flight (version checked, so a
         # later in-place change of the weights is still seen); a no-op for the other families
         self._weight_cache = keep_cached_weights(*self.actors.values())

@@ -81,7 +81,7 @@ def test_fixed_goal_is_the_identity(rng):
     fr = reference_frame(ref)
     np.testing.assert_array_equal(fr.R, np.broadcast_to(np.eye(3), (n, 3, 3)))
     np.testing.assert_array_equal(fr.w, 0.0)
-    np.testing.assert_array_equal(fr.gain, 1.0)
+    np.testing.assert_allclose(fr.gain, 1.0, rtol=1e-15)  # |g e3| / g: a norm kernel, so to rounding
     state = _random_state(rng, n)
     geo = get_controller("geometric")
     f0, M0 = geo(state, ref, 0.005)
