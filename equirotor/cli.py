@@ -215,7 +215,7 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
     g.add_argument("--ctde", dest="ctde", action="store_true", default=None,
                    help="modular: centralised critics (default)")
     g.add_argument("--dtde", dest="ctde", action="store_false", help="modular: decentralised critics")
-    p.add_argument("--seed", type=int, default=None, help="seed (default: 0; with --demo the demo's seed, 5)")
+    p.add_argument("--seed", type=int, default=None, help="seed (default: 0; with --demo the demo's seed, 0)")
     p.add_argument("--seeds", default=None, metavar="LIST", help="train several seeds, e.g. 0-9 or 0,3,5")
     p.add_argument("--processes", type=int, default=None,
                    help="parallel processes for --seeds (default: one per CPU core)")
@@ -230,10 +230,11 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true",
                    help="the quick recipe (equirotor.algos.config.QUICK, docs/design.md): TD3 target rate 0.05, "
                    "32 vehicles with 2.5 s training episodes starting with random leaky integrals, batch 128, "
-                   "invariant critics behind emlp actors, one cosine learning-rate decay; "
+                   "invariant critics behind emlp actors, twice the paper's learning rates on one 36k cosine cycle; "
                    "24k env steps unless --steps is given")
     p.add_argument("--demo", action="store_true",
-                   help="the README's first command: a short mod-emlp TD3 run with --quick, then --fly figure8")
+                   help="the README's first command: a 16k-step mod-emlp TD3 run with --quick (seed 0), then --fly "
+                   "figure8 and the five named flight tests")
     p.add_argument("--fly", nargs="?", const="figure8", default=None, metavar="TRAJECTORY",
                    help="after training, fly the policy and the geometric controller (default figure8)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -664,6 +665,12 @@ def main(argv=None) -> int:
     if getattr(args, "func", None) is None:
         parser.print_help(sys.stderr)
         return 2
+    import torch
+
+    # The networks are a few hundred units wide: a second thread only adds synchronisation, and on a
+    # loaded machine (another run on the other core) a batched flight with torch's default threads ran
+    # 20x slower than with one. Training sets its own (TrainConfig.torch_threads).
+    torch.set_num_threads(1)
     try:
         return int(args.func(args) or 0)
     except ValueError as e:

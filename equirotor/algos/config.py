@@ -361,12 +361,14 @@ _SUB = {"td3": TD3Config, "sac": SACConfig, "ppo": PPOConfig}
 #   that held position for 5 s drifted off and crashed after 10-20 s. With these draws, over ten seeds,
 #   benchmark >= 0.9 went from 3 to 6 and flights without a crash from 7 to 9 (docs/design.md,
 #   "The quick recipe").
-# * lr_restarts = 1 with 24k env steps (QUICK_STEPS): one cosine decay of the learning rates over the
-#   run instead of three warm restarts (the first two cycles of a 36k run ended at 5k and 15k env
-#   steps, and learning began only after the second restart). Over ten seeds: benchmark >= 0.9
-#   unchanged, learning from ~14k instead of ~18k env steps, wall time two-thirds.
+# * actor_lr = 6e-4, critic_lr = 4e-4 (twice definitions §7's) on one cosine cycle of 36k env steps
+#   (lr_restarts = 1, lr_restart_period = 36000): the rates start at twice the paper's and have fallen
+#   to its values by ~18k and to half of them by the end of a 24k run (QUICK_STEPS). The paper's
+#   schedule over its 300k horizon (schedule_steps) holds the rates near their maximum for a whole
+#   quick run. Over ten seeds the best benchmark went from 0.713-0.935 to ... (docs/design.md).
 QUICK = ("td3.tau=0.05", "num_envs=32", "env.max_steps_train=500", "batch_size=128",
-         "env.init_train.eIx=2.0", "env.init_train.eIb1=1.0", "lr_restarts=1")
+         "env.init_train.eIx=2.0", "env.init_train.eIb1=1.0",
+         "actor_lr=6e-4", "critic_lr=4e-4", "lr_restarts=1", "lr_restart_period=36000")
 
 # added to QUICK when the actors are emlp: the critics become the invariant-feature family (mlp and inv
 # presets keep their own critics, so the frameworks differ only where the paper's do)
@@ -376,10 +378,12 @@ QUICK_EMLP = ("critic_net=inv",)
 QUICK_STEPS = 24_000
 
 # The README's first command (``equirotor train --demo``): a short mod-emlp TD3 run with QUICK,
-# then the figure-eight flight test beside the geometric controller: the quick recipe at its own budget.
-# Its seed is one the ten-seed time-to-policy table shows reaching 0.9 (seed 5: 0.935, flies all five
-# tests); seed 0 peaks at 0.87. ``--demo --seed S`` trains another seed.
-DEMO = {"preset": "mod-emlp", "algo": "td3", "total_steps": QUICK_STEPS, "seed": 5}
+# then the figure-eight flight test beside the geometric controller. It stops at 16k env steps, two
+# thirds of the recipe's budget, so that install, training and flights fit in five minutes on a fresh
+# 2-core machine; the recipe's schedules do not depend on where a run stops, so this is the first 16k
+# of the seed's 24k run (seed 0 reaches 0.914 at 16k in the ten-seed table of docs/design.md).
+# ``--demo --seed S`` trains another seed, ``--steps N`` another budget.
+DEMO = {"preset": "mod-emlp", "algo": "td3", "total_steps": 16_000, "seed": 0}
 
 PRESETS = {
     "mono-mlp": {"framework": "mono", "net": "mlp"},

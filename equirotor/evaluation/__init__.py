@@ -6,7 +6,7 @@ flight-test suite, evaluation tables over runs, the HTML report and the robustne
 """
 from .crash import MAX_TILT_DEG, crash_mask
 from .evaluate import Evaluation, evaluate_runs, format_evaluation_table
-from .flight import fly, initial_state
+from .flight import fly, fly_many, initial_state
 from .flightlog import FLIGHTLOG_VERSION, FlightLog
 from .metrics import (
     CRASH_KEYS, METRIC_COLUMNS, METRIC_KEYS, PAPER_SIM_ROWS, crash_summary, flight_metrics, format_metrics_table,
@@ -19,7 +19,7 @@ from .suite import FIGURE8_TARGET, FLIGHT_TESTS, GENERALISATION_TESTS, FlightTes
 
 __all__ = [
     "FlightLog", "FLIGHTLOG_VERSION", "flight_metrics", "format_metrics_table", "METRIC_KEYS", "METRIC_COLUMNS",
-    "PAPER_SIM_ROWS", "fly", "initial_state", "CRASH_KEYS", "crash_summary", "MAX_TILT_DEG", "crash_mask",
+    "PAPER_SIM_ROWS", "fly", "fly_many", "initial_state", "CRASH_KEYS", "crash_summary", "MAX_TILT_DEG", "crash_mask",
     "PolicyController", "compare_with_geometric", "Evaluation", "evaluate_runs", "format_evaluation_table",
     "build_report", "find_runs", "group_runs", "StressConfig", "run_stress", "stress_runs", "FlightTest",
     "FLIGHT_TESTS", "GENERALISATION_TESTS", "FIGURE8_TARGET", "fly_suite",

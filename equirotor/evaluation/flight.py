@@ -17,6 +17,9 @@ with the errors (definitions §3) of state_k against ref_k and the crash test (:
 at every sample. From its crash sample on a vehicle is held at its crash state (its commanded wrench
 is logged as zero), so a tumbling vehicle can neither diverge nor fill the log with a fall; its crash
 time is in ``FlightLog.crash_t``.
+
+:func:`fly_many` flies several trajectories (one vehicle each) as one batch: the flight suite's
+tests cost one pass of the loop, as long as the longest of them, instead of one pass each.
 """
 from __future__ import annotations
 
@@ -32,7 +35,11 @@ from ..tasks.base import REF_FIELDS
 from .crash import crash_mask
 from .flightlog import FlightLog
 
-__all__ = ["fly", "initial_state"]
+# the arrays the closed loop logs, with their trailing shapes (FlightLog holds them and the references)
+_LOGGED = {"x": (3,), "v": (3,), "R": (3, 3), "Omega": (3,), "ex": (3,), "ev": (3,), "eW": (3,), "eb1": (),
+           "f_cmd": (), "M_cmd": (3,), "f": (), "M": (3,), "T": (4,)}
+
+__all__ = ["fly", "fly_many", "initial_state"]
 
 
 def initial_state(ref0: Reference) -> QuadState:
@@ -65,6 +72,72 @@ def _seconds(name: str, value) -> float:
 
 def _controller_name(controller) -> str:
     return controller if isinstance(controller, str) else str(getattr(controller, "name", type(controller).__name__))
+
+
+def _meta(controller, traj, duration, dt, saturate, n, seed, params) -> dict:
+    return {
+        "controller": _controller_name(controller),
+        "trajectory": traj.name,
+        "trajectory_params": traj.params(),
+        "duration": float(duration),
+        "dt": float(dt),
+        "saturate": bool(saturate),
+        "n": n,
+        "seed": None if seed is None else int(seed),
+        "params": {k: np.asarray(getattr(params, k)).tolist()
+                   for k in ("m", "d", "J", "c_tf", "c_tw", "g", "T_min", "drag_lin", "drag_quad")},
+    }
+
+
+def _simulate(ctrl, refs: dict, t: np.ndarray, params: QuadParams, dt: float, saturate: bool, seed, crash_test: bool,
+              ends: np.ndarray) -> tuple[dict, np.ndarray]:
+    """The closed loop of :func:`fly` over precomputed references ``refs`` ({field: (T, N, 3)}).
+
+    ``ends`` (N,): samples each vehicle flies; from its end on a vehicle is held like a crashed one
+    (what it would do after its own flight is not logged, see :func:`fly_many`). Returns the logged
+    arrays ({FlightLog field: (T, N, ...)}) and the crash times (N,) [s], NaN without a crash.
+    """
+    steps, n = t.shape[0], refs["x_d"].shape[1]
+    plant = Plant(params, n, dt, saturate=saturate)
+    state = plant.reset(initial_state(Reference(**{k: refs[k][0] for k in REF_FIELDS})))
+    if hasattr(ctrl, "reset"):
+        ctrl.reset(n, rng=np.random.default_rng(seed))
+
+    out = {name: np.empty((steps, n) + trailing) for name, trailing in _LOGGED.items()}
+    crash_t = np.full(n, np.nan)
+    frozen = np.zeros(n, dtype=bool)  # crashed, or past the end of its own flight
+    held = None  # (indices, states) of the frozen vehicles, None while none is
+    for k in range(steps):
+        out["x"][k], out["v"][k], out["R"][k], out["Omega"][k] = state.x, state.v, state.R, state.Omega
+        ref_k = Reference(**{key: refs[key][k] for key in REF_FIELDS})
+        err = tracking_errors(state.x, state.v, state.R, state.Omega, ref_k)
+        out["ex"][k], out["ev"][k], out["eW"][k], out["eb1"][k] = err.ex, err.ev, err.eW, err.eb1
+        new = ~frozen & (ends <= k)  # these flights are over: nothing from here on is theirs
+        if crash_test:
+            crashing = ~frozen & ~new & crash_mask(err.ex, err.ev, err.eW, state.R)
+            crash_t[crashing] = t[k]
+            new |= crashing
+        if new.any():
+            frozen |= new
+            down = np.flatnonzero(frozen)
+            held = (down, state.take(down))
+        f, M = ctrl(state, ref_k, dt)
+        f = np.array(f, dtype=np.float64)
+        M = np.array(M, dtype=np.float64)
+        if f.shape != (n,) or M.shape != (n, 3):
+            raise ValueError(f"controller returned f {f.shape}, M {M.shape}; expected ({n},) and ({n}, 3)")
+        bad = ~(np.isfinite(f) & np.isfinite(M).all(axis=1))
+        if held is not None:
+            bad[held[0]] = False  # what a controller makes of a held vehicle does not matter
+            f[held[0]], M[held[0]] = 0.0, 0.0
+        if bad.any():
+            raise FloatingPointError(f"controller returned a non-finite wrench at t = {t[k]:.3f} s (diverged)")
+        out["f_cmd"][k], out["M_cmd"][k] = f, M
+        state = plant.step(f, M)
+        out["f"][k], out["M"][k], out["T"][k] = plant.last_f, plant.last_M, plant.last_T
+        if held is not None:
+            state.assign(held[0], held[1])
+    return out, crash_t
 
 
 def fly(
@@ -131,61 +204,71 @@ def fly(
     t = np.arange(steps) * dt
     ref_flat = traj(np.repeat(t, n), np.tile(origin, (steps, 1)), np.tile(psi, steps))
     refs = {k: getattr(ref_flat, k).reshape(steps, n, 3) for k in REF_FIELDS}
-    plant = Plant(params, n, dt, saturate=saturate)
-    state = plant.reset(initial_state(Reference(**{k: refs[k][0] for k in REF_FIELDS})))
+    arrays, crash_t = _simulate(ctrl, refs, t, params, dt, saturate, seed, crash_test, np.full(n, steps))
 
-    if hasattr(ctrl, "reset"):
-        ctrl.reset(n, rng=np.random.default_rng(seed))
+    meta = _meta(controller, traj, duration, dt, saturate, n, seed, params)
+    return FlightLog(t=t, x_d=refs["x_d"], v_d=refs["v_d"], b1d=refs["b1d"], meta=meta,
+                     crash_t=crash_t if crash_test else None, **arrays)
 
-    xs, vs = np.empty((steps, n, 3)), np.empty((steps, n, 3))
-    Rs, Ws = np.empty((steps, n, 3, 3)), np.empty((steps, n, 3))
-    exs, evs, eWs, eb1s = np.empty((steps, n, 3)), np.empty((steps, n, 3)), np.empty((steps, n, 3)), np.empty((steps, n))
-    f_cmd, M_cmd = np.empty((steps, n)), np.empty((steps, n, 3))
-    f_app, M_app, T_app = np.empty((steps, n)), np.empty((steps, n, 3)), np.empty((steps, n, 4))
-    crash_t = np.full(n, np.nan)
-    held = None  # the crash states of the crashed vehicles (None while none has crashed)
-    for k in range(steps):
-        xs[k], vs[k], Rs[k], Ws[k] = state.x, state.v, state.R, state.Omega
-        ref_k = Reference(**{key: refs[key][k] for key in REF_FIELDS})
-        err = tracking_errors(state.x, state.v, state.R, state.Omega, ref_k)
-        exs[k], evs[k], eWs[k], eb1s[k] = err.ex, err.ev, err.eW, err.eb1
-        if crash_test:
-            new = np.isnan(crash_t) & crash_mask(err.ex, err.ev, err.eW, state.R)
-            if new.any():
-                crash_t[new] = t[k]
-                down = np.flatnonzero(~np.isnan(crash_t))
-                held = (down, state.take(down))
-        f, M = ctrl(state, ref_k, dt)
-        f = np.array(f, dtype=np.float64)
-        M = np.array(M, dtype=np.float64)
-        if f.shape != (n,) or M.shape != (n, 3):
-            raise ValueError(f"controller returned f {f.shape}, M {M.shape}; expected ({n},) and ({n}, 3)")
-        bad = ~(np.isfinite(f) & np.isfinite(M).all(axis=1))
-        if held is not None:
-            bad[held[0]] = False  # what a controller makes of a crashed vehicle does not matter
-            f[held[0]], M[held[0]] = 0.0, 0.0
-        if bad.any():
-            raise FloatingPointError(f"controller returned a non-finite wrench at t = {t[k]:.3f} s (diverged)")
-        f_cmd[k], M_cmd[k] = f, M
-        state = plant.step(f, M)
-        f_app[k], M_app[k], T_app[k] = plant.last_f, plant.last_M, plant.last_T
-        if held is not None:
-            state.assign(held[0], held[1])
 
-    meta = {
-        "controller": _controller_name(controller),
-        "trajectory": traj.name,
-        "trajectory_params": traj.params(),
-        "duration": float(duration),
-        "dt": float(dt),
-        "saturate": bool(saturate),
-        "n": n,
-        "seed": None if seed is None else int(seed),
-        "params": {k: np.asarray(getattr(params, k)).tolist()
-                   for k in ("m", "d", "J", "c_tf", "c_tw", "g", "T_min", "drag_lin", "drag_quad")},
-    }
-    return FlightLog(
-        t=t, x=xs, v=vs, R=Rs, Omega=Ws, x_d=refs["x_d"], v_d=refs["v_d"], b1d=refs["b1d"],
-        ex=exs, ev=evs, eW=eWs, eb1=eb1s, f_cmd=f_cmd, M_cmd=M_cmd, f=f_app, M=M_app, T=T_app, meta=meta,
-        crash_t=crash_t if crash_test else None,
-    )
+def fly_many(
+    controller,
+    trajectories,
+    psi0=0.0,
+    params: QuadParams = QuadParams(),
+    dt: float = 0.005,
+    saturate: bool = True,
+    seed: int | None = None,
+    crash_test: bool = True,
+) -> list[FlightLog]:
+    """Fly one vehicle on each of several trajectories, all at once, and return one log per flight.
+
+    The same flights as ``[fly(controller, tr, psi0=p, ...) for tr, p in zip(trajectories, psi0)]``
+    (each at the trajectory's natural duration, from its own start point), simulated as one batch of
+    vehicles so that the per-step cost of the controller and the plant is paid once, not once per
+    flight. A flight that ends before the longest one is held from its end on, as a crashed vehicle
+    is, and its log stops at its own duration. The results equal the one-at-a-time flights up to the
+    rounding of a batched controller (a network's matrix products over N rows instead of one).
+
+    Args:
+        controller: a registered controller name or a controller object (see :func:`fly`); one
+            instance flies every vehicle (its per-vehicle state, e.g. integrals, is kept per row).
+        trajectories: registered names or :class:`equirotor.tasks.Trajectory` objects (at least one),
+            each with a natural duration.
+        psi0: initial heading about e3 [rad], a scalar or one per trajectory.
+        params, dt, saturate, seed, crash_test: as :func:`fly` (``params`` scalar: one nominal vehicle).
+    """
+    trajs = [get_trajectory(tr) for tr in trajectories]
+    if not trajs:
+        raise ValueError("fly_many needs at least one trajectory")
+    n = len(trajs)
+    dt = _seconds("dt", dt)
+    if not isinstance(params, QuadParams):
+        raise ValueError(f"params must be a QuadParams, got {type(params).__name__}")
+    params.broadcast(n)
+    psi = np.asarray(psi0, dtype=np.float64)
+    if psi.shape not in ((), (n,)) or not np.isfinite(psi).all():
+        raise ValueError(f"psi0 must be a finite scalar or have shape ({n},), got shape {psi.shape}")
+    psi = np.broadcast_to(psi, (n,))
+    durations = []
+    for tr in trajs:
+        if tr.duration is None:
+            raise ValueError(f"trajectory {tr.name!r} has no natural duration; fly it with fly(..., duration=)")
+        durations.append(_seconds(f"duration of {tr.name!r}", tr.duration))
+    ends = np.array([int(round(d / dt)) for d in durations])
+    if (ends < 1).any():
+        raise ValueError(f"a duration in {durations} s is shorter than one step of dt = {dt} s")
+    steps = int(ends.max())
+    t = np.arange(steps) * dt
+    per = [tr(t, np.zeros((steps, 3)), np.full(steps, p)) for tr, p in zip(trajs, psi)]
+    refs = {k: np.stack([getattr(r, k) for r in per], axis=1) for k in REF_FIELDS}
+    ctrl = get_controller(controller, params)
+    arrays, crash_t = _simulate(ctrl, refs, t, params, dt, saturate, seed, crash_test, ends)
+    logs = []
+    for i, (tr, end) in enumerate(zip(trajs, ends)):
+        logs.append(FlightLog(
+            t=t[:end], x_d=refs["x_d"][:end, i:i + 1], v_d=refs["v_d"][:end, i:i + 1], b1d=refs["b1d"][:end, i:i + 1],
+            meta=_meta(controller, tr, durations[i], dt, saturate, 1, seed, params),
+            crash_t=crash_t[i:i + 1] if crash_test else None,
+            **{name: a[:end, i:i + 1] for name, a in arrays.items()}))
+    return logs

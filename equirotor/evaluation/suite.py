@@ -16,7 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from ..tasks import get_trajectory
-from .flight import fly
+from .flight import fly_many
 from .metrics import crash_summary, flight_metrics
 
 __all__ = ["FlightTest", "FlightTestResult", "FLIGHT_TESTS", "GENERALISATION_TESTS", "FIGURE8_TARGET",
@@ -73,10 +73,12 @@ class FlightTestResult:
 
 
 def fly_suite(controller, tests=FLIGHT_TESTS + GENERALISATION_TESTS) -> list[FlightTestResult]:
-    """Fly ``controller`` (a controller object or registered name) through ``tests``, one vehicle each."""
+    """Fly ``controller`` (a controller object or registered name) through ``tests``, one vehicle each,
+    all at once (:func:`~equirotor.evaluation.flight.fly_many`)."""
+    tests = tuple(tests)
+    logs = fly_many(controller, [get_trajectory(t.trajectory, **t.params) for t in tests], psi0=[t.psi0 for t in tests])
     out = []
-    for t in tests:
-        log = fly(controller, get_trajectory(t.trajectory, **t.params), psi0=t.psi0)
+    for t, log in zip(tests, logs):
         c = crash_summary(log)
         out.append(FlightTestResult(t, flight_metrics(log), c["crashed"], c["crash_time_s"]))
     return out

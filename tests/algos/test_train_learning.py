@@ -1,7 +1,8 @@
 """Learning check (slow; a step budget, no wall-clock assertion): TD3 on mod-emlp learns to stabilise.
 
-The run is the quick recipe of the demo (``make_config(..., quick=True)``: equirotor.algos.config.QUICK
-and QUICK_EMLP, documented in docs/design.md) at its own step budget, a few CPU minutes.
+The run is the demo's (equirotor.algos.config.DEMO: the quick recipe, ``make_config(..., quick=True)``
+with QUICK and QUICK_EMLP as docs/design.md documents them, at the demo's seed and budget), about two
+CPU minutes.
 The best evaluated policy (run_dir/best) must
   * score clearly above a random policy on the benchmark of definitions §8 (10 evaluation episodes),
   * never crash in those episodes and end them near the goal (it holds position, not just passes by),
@@ -10,16 +11,14 @@ The best evaluated policy (run_dir/best) must
 import numpy as np
 import pytest
 
-from equirotor.algos.config import QUICK_STEPS, make_config
+from equirotor.algos.config import DEMO, make_config
 from equirotor.algos.trainer import BEST_DIR, train
 from equirotor.evaluation import flight_metrics, fly
 from equirotor.evaluation.curves import evaluate_benchmark, make_eval_env, random_policy
 from equirotor.evaluation.policy import PolicyController
 
-BUDGET = QUICK_STEPS  # env steps (vehicle-steps): the recipe's budget, whose cosine lr decay spans it
-# Seed 1 reaches 0.935 by 24k (ten-seed table, docs/design.md); seed 0 of this recipe peaks at 0.87
-# and would turn this into a test of how far a seed gets, not of whether the recipe learns.
-SEED = 1
+BUDGET = DEMO["total_steps"]  # env steps (vehicle-steps)
+SEED = DEMO["seed"]
 
 
 @pytest.mark.slow

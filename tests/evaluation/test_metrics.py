@@ -282,3 +282,67 @@ def test_table_shows_crashes_and_a_dash_for_no_flight():
     assert lines[3].split() == ["falling", "1", "of", "1"] + ["–"] * 6
     assert lines[4].split()[:2] == ["paper", "Mono-MLP"] and lines[4].split()[2] == "14.50"
     assert len({len(line) for line in lines}) == 1
+
+
+# -- fly_many: several flights as one batch ---------------------------------------------------------
+from equirotor.control import GeometricController  # noqa: E402
+from equirotor.evaluation import fly_many  # noqa: E402
+from equirotor.evaluation.suite import FLIGHT_TESTS, fly_suite  # noqa: E402
+from equirotor.tasks import get_trajectory  # noqa: E402
+
+
+class _CutsOut:
+    """The geometric controller for ``steps`` calls, then zero thrust: a vehicle that falls late."""
+
+    name = "cuts-out"
+
+    def __init__(self, steps):
+        self.inner, self.steps, self.k = GeometricController(), steps, 0
+
+    def __call__(self, state, ref, dt):
+        self.k += 1
+        f, M = self.inner(state, ref, dt)
+        return (np.zeros_like(f), np.zeros_like(M)) if self.k > self.steps else (f, M)
+
+
+def test_fly_many_equals_the_flights_one_at_a_time():
+    trajs = [get_trajectory("hover", duration=2.0), get_trajectory("circle"), get_trajectory("takeoff")]
+    psi0 = [0.5, 0.0, -1.0]
+    logs = fly_many("geometric", trajs, psi0=psi0)
+    assert [lg.n_samples for lg in logs] == [400, int(round(trajs[1].duration / 0.005)), 1000]
+    for tr, p, lg in zip(trajs, psi0, logs):
+        one = fly("geometric", tr, psi0=p)
+        assert lg.n_vehicles == 1 and lg.meta["trajectory"] == one.meta["trajectory"]
+        np.testing.assert_array_equal(lg.t, one.t)
+        for k in ("x", "R", "ex", "eW", "f", "x_d"):
+            # float64 per-vehicle arithmetic: equal up to rounding, nothing more
+            np.testing.assert_allclose(getattr(lg, k), getattr(one, k), rtol=1e-9, atol=1e-9, err_msg=k)
+        assert flight_metrics(lg) == pytest.approx(flight_metrics(one), rel=1e-9)
+        assert not lg.crashed.any()
+
+
+def test_fly_many_reports_a_crash_only_within_its_own_flight():
+    # the vehicle falls from 3 s on: the 2 s flight is over by then, the 5 s one crashes
+    logs = fly_many(_CutsOut(600), [get_trajectory("hover", duration=2.0), get_trajectory("hover", duration=5.0)])
+    assert logs[0].crashed.tolist() == [False] and logs[0].n_samples == 400
+    assert logs[1].crashed.tolist() == [True] and 3.0 < logs[1].crash_t[0] < 5.0
+    assert crash_summary(logs[0])["crash_time_s"] is None
+    assert all(math.isnan(v) for v in flight_metrics(logs[1]).values())
+    one = fly(_CutsOut(600), get_trajectory("hover", duration=5.0))
+    assert logs[1].crash_t[0] == pytest.approx(one.crash_t[0], abs=1e-12)
+
+
+def test_fly_many_rejects_bad_input():
+    with pytest.raises(ValueError, match="at least one"):
+        fly_many("geometric", [])
+    with pytest.raises(ValueError, match="psi0"):
+        fly_many("geometric", ["hover", "circle"], psi0=[0.0, 1.0, 2.0])
+
+
+def test_the_suite_is_flown_as_one_batch_with_the_same_results():
+    rows = fly_suite("geometric", FLIGHT_TESTS)
+    assert [r.test for r in rows] == list(FLIGHT_TESTS)
+    for r in rows:
+        one = fly("geometric", r.test.trajectory)
+        assert not r.crashed and r.crash_time_s is None
+        assert r.metrics["ex_rmse_cm"] == pytest.approx(flight_metrics(one)["ex_rmse_cm"], rel=1e-9, abs=1e-9)
