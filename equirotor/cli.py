@@ -215,7 +215,7 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
     g.add_argument("--ctde", dest="ctde", action="store_true", default=None,
                    help="modular: centralised critics (default)")
     g.add_argument("--dtde", dest="ctde", action="store_false", help="modular: decentralised critics")
-    p.add_argument("--seed", type=int, default=None, help="seed (default: 0; with --demo the demo's seed, 0)")
+    p.add_argument("--seed", type=int, default=None, help="seed (default: 0; with --demo the demo's seed, 5)")
     p.add_argument("--seeds", default=None, metavar="LIST", help="train several seeds, e.g. 0-9 or 0,3,5")
     p.add_argument("--processes", type=int, default=None,
                    help="parallel processes for --seeds (default: one per CPU core)")
@@ -233,7 +233,7 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
                    "invariant critics behind emlp actors, twice the paper's learning rates on one 36k cosine cycle; "
                    "24k env steps unless --steps is given")
     p.add_argument("--demo", action="store_true",
-                   help="the README's first command: a 16k-step mod-emlp TD3 run with --quick (seed 0), then --fly "
+                   help="the README's first command: a 16k-step mod-emlp TD3 run with --quick (seed 5), then --fly "
                    "figure8 and the five named flight tests")
     p.add_argument("--fly", nargs="?", const="figure8", default=None, metavar="TRAJECTORY",
                    help="after training, fly the policy and the geometric controller (default figure8)")

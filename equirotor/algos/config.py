@@ -365,7 +365,9 @@ _SUB = {"td3": TD3Config, "sac": SACConfig, "ppo": PPOConfig}
 #   (lr_restarts = 1, lr_restart_period = 36000): the rates start at twice the paper's and have fallen
 #   to its values by ~18k and to half of them by the end of a 24k run (QUICK_STEPS). The paper's
 #   schedule over its 300k horizon (schedule_steps) holds the rates near their maximum for a whole
-#   quick run. Over ten seeds the best benchmark went from 0.713-0.935 to ... (docs/design.md).
+#   quick run (>= 98 % of the maximum at 24k). Over ten seeds: benchmark >= 0.9 from 6 to 7, the
+#   weakest peak from 0.713 to 0.868, flights without a crash (+ff) from 9 to 10 (docs/design.md). At a
+#   constant 2x rate strong seeds collapsed late (0.896 -> 0.717); the cosine prevents that.
 QUICK = ("td3.tau=0.05", "num_envs=32", "env.max_steps_train=500", "batch_size=128",
          "env.init_train.eIx=2.0", "env.init_train.eIb1=1.0",
          "actor_lr=6e-4", "critic_lr=4e-4", "lr_restarts=1", "lr_restart_period=36000")
@@ -381,9 +383,10 @@ QUICK_STEPS = 24_000
 # then the figure-eight flight test beside the geometric controller. It stops at 16k env steps, two
 # thirds of the recipe's budget, so that install, training and flights fit in five minutes on a fresh
 # 2-core machine; the recipe's schedules do not depend on where a run stops, so this is the first 16k
-# of the seed's 24k run (seed 0 reaches 0.914 at 16k in the ten-seed table of docs/design.md).
-# ``--demo --seed S`` trains another seed, ``--steps N`` another budget.
-DEMO = {"preset": "mod-emlp", "algo": "td3", "total_steps": 16_000, "seed": 0}
+# of the seed's 24k run. Seed 5 reaches 0.915 at 16k in the ten-seed table of docs/design.md, its
+# best, and flies every test both alone and +ff; seed 0 (0.914 at 16k) flies them all +ff but crashes
+# on the figure-eight alone. ``--demo --seed S`` trains another seed, ``--steps N`` another budget.
+DEMO = {"preset": "mod-emlp", "algo": "td3", "total_steps": 16_000, "seed": 5}
 
 PRESETS = {
     "mono-mlp": {"framework": "mono", "net": "mlp"},
