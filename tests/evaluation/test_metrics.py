@@ -287,7 +287,7 @@ def test_table_shows_crashes_and_a_dash_for_no_flight():
 # -- fly_many: several flights as one batch ---------------------------------------------------------
 from equirotor.control import GeometricController  # noqa: E402
 from equirotor.evaluation import fly_many  # noqa: E402
-from equirotor.evaluation.suite import FLIGHT_TESTS, fly_suite  # noqa: E402
+from equirotor.evaluation.suite import FlightTest, fly_suite  # noqa: E402
 from equirotor.tasks import get_trajectory  # noqa: E402
 
 
@@ -306,10 +306,11 @@ class _CutsOut:
 
 
 def test_fly_many_equals_the_flights_one_at_a_time():
-    trajs = [get_trajectory("hover", duration=2.0), get_trajectory("circle"), get_trajectory("takeoff")]
+    trajs = [get_trajectory("hover", duration=2.0), get_trajectory("circle", period=3.0), get_trajectory("takeoff")]
     psi0 = [0.5, 0.0, -1.0]
     logs = fly_many("geometric", trajs, psi0=psi0)
     assert [lg.n_samples for lg in logs] == [400, int(round(trajs[1].duration / 0.005)), 1000]
+    assert logs[1].n_samples > 1000  # the longest flight is not the last one
     for tr, p, lg in zip(trajs, psi0, logs):
         one = fly("geometric", tr, psi0=p)
         assert lg.n_vehicles == 1 and lg.meta["trajectory"] == one.meta["trajectory"]
@@ -340,9 +341,10 @@ def test_fly_many_rejects_bad_input():
 
 
 def test_the_suite_is_flown_as_one_batch_with_the_same_results():
-    rows = fly_suite("geometric", FLIGHT_TESTS)
-    assert [r.test for r in rows] == list(FLIGHT_TESTS)
+    tests = (FlightTest("hover", {"duration": 2.0}), FlightTest("takeoff", psi0=1.0), FlightTest("landing"))
+    rows = fly_suite("geometric", tests)
+    assert [r.test for r in rows] == list(tests)
     for r in rows:
-        one = fly("geometric", r.test.trajectory)
+        one = fly("geometric", get_trajectory(r.test.trajectory, **r.test.params), psi0=r.test.psi0)
         assert not r.crashed and r.crash_time_s is None
         assert r.metrics["ex_rmse_cm"] == pytest.approx(flight_metrics(one)["ex_rmse_cm"], rel=1e-9, abs=1e-9)
