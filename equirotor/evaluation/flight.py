@@ -33,11 +33,10 @@ from ..dynamics.plant import Plant
 from ..tasks import Reference, get_trajectory, tracking_errors
 from ..tasks.base import REF_FIELDS
 from .crash import crash_mask
-from .flightlog import FlightLog
+from .flightlog import _TRAILING, FlightLog
 
-# the arrays the closed loop logs, with their trailing shapes (FlightLog holds them and the references)
-_LOGGED = {"x": (3,), "v": (3,), "R": (3, 3), "Omega": (3,), "ex": (3,), "ev": (3,), "eW": (3,), "eb1": (),
-           "f_cmd": (), "M_cmd": (3,), "f": (), "M": (3,), "T": (4,)}
+# the arrays the closed loop logs, with their trailing shapes: FlightLog's own, less the references
+_LOGGED = {k: shape for k, shape in _TRAILING.items() if k not in REF_FIELDS}
 
 __all__ = ["fly", "fly_many", "initial_state"]
 
@@ -72,6 +71,21 @@ def _seconds(name: str, value) -> float:
 
 def _controller_name(controller) -> str:
     return controller if isinstance(controller, str) else str(getattr(controller, "name", type(controller).__name__))
+
+
+def _checked_params(params, n: int) -> QuadParams:
+    if not isinstance(params, QuadParams):
+        raise ValueError(f"params must be a QuadParams, got {type(params).__name__}")
+    params.broadcast(n)  # per-vehicle params must match n
+    return params
+
+
+def _headings(psi0, n: int) -> np.ndarray:
+    """psi0 [rad], a scalar or one per vehicle, as (n,)."""
+    psi = np.asarray(psi0, dtype=np.float64)
+    if psi.shape not in ((), (n,)) or not np.isfinite(psi).all():
+        raise ValueError(f"psi0 must be a finite scalar or have shape ({n},), got shape {psi.shape}")
+    return np.broadcast_to(psi, (n,))
 
 
 def _meta(controller, traj, duration, dt, saturate, n, seed, params) -> dict:
@@ -178,9 +192,7 @@ def fly(
         raise ValueError(f"number of vehicles n must be a positive integer, got {n!r}")
     n = int(n)
     dt = _seconds("dt", dt)
-    if not isinstance(params, QuadParams):
-        raise ValueError(f"params must be a QuadParams, got {type(params).__name__}")
-    params.broadcast(n)  # per-vehicle params must match n
+    params = _checked_params(params, n)
     traj = get_trajectory(trajectory)
     ctrl = get_controller(controller, params)
     if duration is None:
@@ -196,10 +208,7 @@ def fly(
         origin = np.tile(origin, (n, 1))
     if origin.shape != (n, 3) or not np.isfinite(origin).all():
         raise ValueError(f"x0 must be finite with shape (3,) or ({n}, 3), got shape {origin.shape}")
-    psi = np.asarray(psi0, dtype=np.float64)
-    if psi.shape not in ((), (n,)) or not np.isfinite(psi).all():
-        raise ValueError(f"psi0 must be a finite scalar or have shape ({n},), got shape {psi.shape}")
-    psi = np.broadcast_to(psi, (n,))
+    psi = _headings(psi0, n)
 
     t = np.arange(steps) * dt
     ref_flat = traj(np.repeat(t, n), np.tile(origin, (steps, 1)), np.tile(psi, steps))
@@ -243,13 +252,8 @@ def fly_many(
         raise ValueError("fly_many needs at least one trajectory")
     n = len(trajs)
     dt = _seconds("dt", dt)
-    if not isinstance(params, QuadParams):
-        raise ValueError(f"params must be a QuadParams, got {type(params).__name__}")
-    params.broadcast(n)
-    psi = np.asarray(psi0, dtype=np.float64)
-    if psi.shape not in ((), (n,)) or not np.isfinite(psi).all():
-        raise ValueError(f"psi0 must be a finite scalar or have shape ({n},), got shape {psi.shape}")
-    psi = np.broadcast_to(psi, (n,))
+    params = _checked_params(params, n)
+    psi = _headings(psi0, n)
     durations = []
     for tr in trajs:
         if tr.duration is None:
@@ -264,11 +268,10 @@ def fly_many(
     refs = {k: np.stack([getattr(r, k) for r in per], axis=1) for k in REF_FIELDS}
     ctrl = get_controller(controller, params)
     arrays, crash_t = _simulate(ctrl, refs, t, params, dt, saturate, seed, crash_test, ends)
+    logged = {**arrays, **{k: refs[k] for k in ("x_d", "v_d", "b1d")}}
     logs = []
     for i, (tr, end) in enumerate(zip(trajs, ends)):
-        logs.append(FlightLog(
-            t=t[:end], x_d=refs["x_d"][:end, i:i + 1], v_d=refs["v_d"][:end, i:i + 1], b1d=refs["b1d"][:end, i:i + 1],
-            meta=_meta(controller, tr, durations[i], dt, saturate, 1, seed, params),
-            crash_t=crash_t[i:i + 1] if crash_test else None,
-            **{name: a[:end, i:i + 1] for name, a in arrays.items()}))
+        logs.append(FlightLog(t=t[:end], meta=_meta(controller, tr, durations[i], dt, saturate, 1, seed, params),
+                              crash_t=crash_t[i:i + 1] if crash_test else None,
+                              **{name: a[:end, i:i + 1] for name, a in logged.items()}))
     return logs
