@@ -230,10 +230,11 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true",
                    help="the quick recipe (equirotor.algos.config.QUICK, docs/design.md): TD3 target rate 0.05, "
                    "32 vehicles with 2.5 s training episodes starting with random leaky integrals, batch 128, "
-                   "invariant critics behind emlp actors, twice the paper's learning rates on one 36k cosine cycle; "
+                   "invariant critics behind emlp actors, twice the paper's learning rates on one 36k cosine cycle, "
+                   "actors anchored to command hover at the hover equilibrium; "
                    "24k env steps unless --steps is given")
     p.add_argument("--demo", action="store_true",
-                   help="the README's first command: a 16k-step mod-emlp TD3 run with --quick (seed 5), then --fly "
+                   help="the README's first command: a 16k-step mod-emlp TD3 run with --quick (seed 3), then --fly "
                    "figure8 and the five named flight tests")
     p.add_argument("--fly", nargs="?", const="figure8", default=None, metavar="TRAJECTORY",
                    help="after training, fly the policy and the geometric controller (default figure8)")

@@ -51,6 +51,7 @@ import numpy as np
 import torch
 
 from ..envs.layout import AGENTS, act_layout
+from ..envs.observe import equilibrium_observation
 from ..nets import build_actor, build_critic, build_stochastic_actor, keep_cached_weights
 from .buffer import ReplayBuffer
 from .optim import clip_grad_norm, clip_member_groups, make_adamw, set_grads
@@ -284,9 +285,11 @@ class Algorithm(abc.ABC):
         """The actor of ``agent`` for ``actor_kind`` (family ``config.net``)."""
 
         fw, fam, hidden = problem.framework, config.net, config.actor_hidden
+        anchor = (equilibrium_observation(agent), problem.hover_action[agent]) if config.actor_anchor else None
         if cls.actor_kind == "deterministic":
-            return build_actor(fw, agent, fam, hidden=hidden)
-        return build_stochastic_actor(fw, agent, fam, hidden=hidden, state_dependent_std=cls.state_dependent_std)
+            return build_actor(fw, agent, fam, hidden=hidden, anchor=anchor)
+        return build_stochastic_actor(fw, agent, fam, hidden=hidden, state_dependent_std=cls.state_dependent_std,
+                                      anchor=anchor)
 
     @classmethod
     def make_critics(cls, problem: ProblemSpec, config, centralised: bool):

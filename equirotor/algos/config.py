@@ -175,6 +175,10 @@ class TrainConfig:
         a run launched with TOTAL from the start (the schedules never depend on where a run stops);
         grad_clip: global grad-norm clip; weight_decay: AdamW decoupled weight decay (PyTorch's
         default 0.01; PPO uses ppo.l2 instead).
+    Actors: actor_anchor: every actor commands exactly the hover action at the hover equilibrium
+        (at rest on the goal, level, integrals zero; :func:`equirotor.envs.equilibrium_observation`),
+        by the anchored head of :mod:`equirotor.nets.heads`; the geometric controller's m g
+        feed-forward in network form. False = definitions §7 (an unconstrained actor).
     Policy regularisation (definitions §7; see regularizers.py): reg_temporal (lambda_T),
         reg_spatial (lambda_S) with observation noise std reg_spatial_std, reg_magnitude (lambda_M);
         reg_reduction "sum" (squared norm over the action's components, definitions §7) or "mean" (the
@@ -218,6 +222,7 @@ class TrainConfig:
     schedule_steps: int = 300_000
     grad_clip: float = 100.0
     weight_decay: float = 0.01
+    actor_anchor: bool = False
     reg_temporal: float = 0.4
     reg_spatial: float = 0.3
     reg_spatial_std: float = 0.05
@@ -263,6 +268,7 @@ class TrainConfig:
         _need(self.critic_net is None or self.critic_net in FAMILIES, "critic_net", f"None or one of {FAMILIES}",
               self.critic_net)
         _need(isinstance(self.ctde, bool), "ctde", "a bool", self.ctde)
+        _need(isinstance(self.actor_anchor, bool), "actor_anchor", "a bool", self.actor_anchor)
         _need(isinstance(self.trajectory, str) and self.trajectory, "trajectory", "a trajectory name", self.trajectory)
         _need(isinstance(self.env, EnvConfig), "env", "an EnvConfig (or a dict of its fields)", self.env)
         for name in ("actor_hidden", "critic_hidden"):
@@ -368,9 +374,14 @@ _SUB = {"td3": TD3Config, "sac": SACConfig, "ppo": PPOConfig}
 #   quick run (>= 98 % of the maximum at 24k). Over ten seeds: benchmark >= 0.9 from 6 to 7, the
 #   weakest peak from 0.713 to 0.868, flights without a crash (+ff) from 9 to 10 (docs/design.md). At a
 #   constant 2x rate strong seeds collapsed late (0.896 -> 0.717); the cosine prevents that.
+# * actor_anchor = true: every actor commands exactly the hover action at the hover equilibrium
+#   (nets.heads, "anchored actors"). Unanchored, 9 of 10 kept policies commanded 2-12 % more thrust
+#   than m g at zero error and hovered 2-10 cm above the goal (the position loop's 20-30 N/m against
+#   the bias); no reward or episode lever removed it. Anchored, every seed hovers on the goal
+#   (docs/design.md, "The quick recipe").
 QUICK = ("td3.tau=0.05", "num_envs=32", "env.max_steps_train=500", "batch_size=128",
          "env.init_train.eIx=2.0", "env.init_train.eIb1=1.0",
-         "actor_lr=6e-4", "critic_lr=4e-4", "lr_restarts=1", "lr_restart_period=36000")
+         "actor_lr=6e-4", "critic_lr=4e-4", "lr_restarts=1", "lr_restart_period=36000", "actor_anchor=true")
 
 # added to QUICK when the actors are emlp: the critics become the invariant-feature family (mlp and inv
 # presets keep their own critics, so the frameworks differ only where the paper's do)
@@ -383,10 +394,10 @@ QUICK_STEPS = 24_000
 # then the figure-eight flight test beside the geometric controller. It stops at 16k env steps, two
 # thirds of the recipe's budget, so that install, training and flights fit in five minutes on a fresh
 # 2-core machine; the recipe's schedules do not depend on where a run stops, so this is the first 16k
-# of the seed's 24k run. Seed 5 reaches 0.915 at 16k in the ten-seed table of docs/design.md, its
-# best, and flies every test both alone and +ff; seed 0 (0.914 at 16k) flies them all +ff but crashes
-# on the figure-eight alone. ``--demo --seed S`` trains another seed, ``--steps N`` another budget.
-DEMO = {"preset": "mod-emlp", "algo": "td3", "total_steps": 16_000, "seed": 5}
+# of the seed's 24k run. Seed 3 reaches 0.921 at 16k in the ten-seed table of docs/design.md, the
+# highest of the ten by 16k (seeds 1 and 6: 0.911 and 0.909; its 24k best is 0.930).
+# ``--demo --seed S`` trains another seed, ``--steps N`` another budget.
+DEMO = {"preset": "mod-emlp", "algo": "td3", "total_steps": 16_000, "seed": 3}
 
 PRESETS = {
     "mono-mlp": {"framework": "mono", "net": "mlp"},

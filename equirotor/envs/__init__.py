@@ -18,7 +18,7 @@ from .scales import ObsScale, clip_vec
 from .actions import ActionScale, tau_to_moments
 from .rewards import EVAL_REWARD_MIN, RewardWeights, eval_reward, reward_mod1, reward_mod2, reward_mono, rewards
 from .integrals import leaky_coefficients, leaky_update
-from .observe import NormalisedErrors, is_crash, normalised_errors, observe, observe_from
+from .observe import NormalisedErrors, equilibrium_observation, is_crash, normalised_errors, observe, observe_from
 from .initial import EVAL_INIT, TRAIN_INIT, InitDistribution, euler_zyx, sample_initial
 from .config import EnvConfig
 from .vec_env import MODES, QuadVecEnv
@@ -26,7 +26,7 @@ from ..dynamics.realism import Realism, RealismConfig
 
 __all__ = [
     "QuadVecEnv", "EnvConfig", "ActionScale", "ObsScale", "RewardWeights", "RealismConfig", "Realism",
-    "InitDistribution", "TRAIN_INIT", "EVAL_INIT", "observe", "observe_from", "normalised_errors",
+    "InitDistribution", "TRAIN_INIT", "EVAL_INIT", "observe", "observe_from", "normalised_errors", "equilibrium_observation",
     "NormalisedErrors", "is_crash", "clip_vec", "tau_to_moments", "reward_mono", "reward_mod1", "reward_mod2",
     "rewards", "eval_reward", "EVAL_REWARD_MIN", "leaky_coefficients", "leaky_update", "sample_initial",
     "euler_zyx", "FRAMEWORKS", "MODES", "MonoEnv", "MonoVectorEnv", "ModularEnv", "MONO_ENV_ID",

@@ -18,7 +18,7 @@ from ..tasks.errors import TrackingErrors, tracking_errors
 from .layout import AGENTS, obs_layout
 from .scales import ObsScale, clip_vec
 
-__all__ = ["NormalisedErrors", "normalised_errors", "observe", "observe_from", "is_crash"]
+__all__ = ["NormalisedErrors", "normalised_errors", "observe", "observe_from", "is_crash", "equilibrium_observation"]
 
 
 @dataclass
@@ -90,6 +90,18 @@ def observe(state: QuadState, ref: Reference, eIx, eIb1, framework: str = "mono"
     if framework not in AGENTS:
         raise ValueError(f"unknown framework {framework!r}; choose one of {sorted(AGENTS)}")
     return observe_from(normalised_errors(state, ref, eIx, eIb1, scale), framework)
+
+
+def equilibrium_observation(agent: str) -> np.ndarray:
+    """(obs_dim,) float32 observation of ``agent`` ("mono", "trans" or "yaw") at the hover equilibrium:
+    at rest on a fixed goal, level with heading e1 (R = I), integrals zero. Every error is zero and the
+    attitude columns are the unit vectors, so no normalisation constant enters it."""
+    for framework, agents in AGENTS.items():
+        if agent in agents:
+            z = np.zeros((1, 3))
+            o = observe(QuadState.hover(1), Reference.zeros(1), z, np.zeros(1), framework)[agent][0]
+            return o + np.float32(0.0)  # + 0 turns the -0.0 entries into 0.0
+    raise ValueError(f"unknown agent {agent!r}; choose one of {[a for ags in AGENTS.values() for a in ags]}")
 
 
 def is_crash(te: TrackingErrors, scale: ObsScale = ObsScale()) -> np.ndarray:

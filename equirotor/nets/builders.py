@@ -28,6 +28,7 @@ from __future__ import annotations
 
 from typing import Sequence
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -86,19 +87,36 @@ def _common(family, hidden, default, ensemble, dtype, activation):
     return hidden, check_ensemble(ensemble), check_dtype(dtype)
 
 
+def _anchor_spec(anchor) -> list | None:
+    """JSON form [obs*, a*] of an actor anchor (or None); the heads validate the values."""
+    if anchor is None:
+        return None
+    try:
+        obs, act = anchor
+    except (TypeError, ValueError):
+        raise ValueError(f"anchor must be a pair (observation, action), got {anchor!r}") from None
+    return [[float(v) for v in np.asarray(obs).reshape(-1)], [float(v) for v in np.asarray(act).reshape(-1)]]
+
+
 def build_actor(framework: str, agent: str, family: str, hidden: Sequence[int] | None = None,
                 ensemble: int | None = None, dtype: torch.dtype = torch.float32, activation: str = "tanh",
-                out_gain: float = 1.0) -> Actor:
-    """Deterministic actor (B, obs_dim) -> (B, act_dim) in [-1, 1] of ``agent`` (TD3)."""
+                out_gain: float = 1.0, anchor=None) -> Actor:
+    """Deterministic actor (B, obs_dim) -> (B, act_dim) in [-1, 1] of ``agent`` (TD3).
+
+    anchor: None, or (obs* (obs_dim,), a* (act_dim,)): the actor then returns exactly a* at obs*
+    (:mod:`equirotor.nets.heads`, "anchored actors"; e.g. the hover action at the equilibrium)."""
     check_framework_agent(framework, agent)
     hidden, ensemble, dtype = _common(family, hidden, DEFAULT_HIDDEN[agent], ensemble, dtype, activation)
     group = _net_group(family, actor_group(framework, agent))
     o, a = obs_layout(agent), act_layout(agent)
     trunk = build_trunk(family, o, a, group, hidden, ensemble, dtype, activation, out_gain)
-    net = Actor(trunk, o, a, group, ensemble)
+    spec_anchor = _anchor_spec(anchor)
+    net = Actor(trunk, o, a, group, ensemble, anchor=spec_anchor, dtype=dtype)
     net.family = family
     net.build_spec = dict(builder="actor", framework=framework, agent=agent, family=family, hidden=list(hidden),
                           ensemble=ensemble, dtype=_dtype_name(dtype), activation=activation, out_gain=out_gain)
+    if spec_anchor is not None:  # absent, not None, when unanchored: older sidecars read the same
+        net.build_spec["anchor"] = spec_anchor
     return net
 
 
@@ -106,8 +124,10 @@ def build_stochastic_actor(framework: str, agent: str, family: str, hidden: Sequ
                            ensemble: int | None = None, dtype: torch.dtype = torch.float32,
                            activation: str = "tanh", state_dependent_std: bool = True, log_std_init: float = -0.5,
                            log_std_min: float = -5.0, log_std_max: float = 2.0,
-                           out_gain: float = 1.0) -> StochasticActor:
+                           out_gain: float = 1.0, anchor=None) -> StochasticActor:
     """Squashed-Gaussian actor of ``agent`` (SAC: state_dependent_std=True; PPO: False).
+
+    anchor: as in :func:`build_actor`; it shifts the mean only.
 
     state_dependent_std=True: the trunk also outputs invariant log-std slots (initially near
     (log_std_min + log_std_max) / 2); False: one learnt parameter per slot, starting at log_std_init.
@@ -118,13 +138,16 @@ def build_stochastic_actor(framework: str, agent: str, family: str, hidden: Sequ
     o, a = obs_layout(agent), act_layout(agent)
     out = a.concat(std_layout(a)[0], name=f"{a.name}+logstd") if state_dependent_std else a
     trunk = build_trunk(family, o, out, group, hidden, ensemble, dtype, activation, out_gain)
+    spec_anchor = _anchor_spec(anchor)
     net = StochasticActor(trunk, o, a, group, ensemble, state_dependent_std, log_std_init, log_std_min,
-                          log_std_max, dtype=dtype)
+                          log_std_max, dtype=dtype, anchor=spec_anchor)
     net.family = family
     net.build_spec = dict(builder="stochastic_actor", framework=framework, agent=agent, family=family,
                           hidden=list(hidden), ensemble=ensemble, dtype=_dtype_name(dtype), activation=activation,
                           state_dependent_std=bool(state_dependent_std), log_std_init=float(log_std_init),
                           log_std_min=float(log_std_min), log_std_max=float(log_std_max), out_gain=out_gain)
+    if spec_anchor is not None:
+        net.build_spec["anchor"] = spec_anchor
     return net
 
 

@@ -10,6 +10,15 @@ the family only changes the trunk.
     StochasticActor(trunk, obs_layout, act_layout, group):  Gaussian in pre-squash space
     Critic(trunk, obs_layout, act_layout | None, group):    Q(o, a) / V(o) -> (B,) or (E, B)
 
+Anchored actors (``anchor=(obs*, a*)``): the trunk's output is shifted so that the policy commands a*
+exactly at obs*, u(o) = trunk(o) - P (trunk(obs*) - squash^-1(a*)), with P the projection onto the output
+coordinates the actor's group leaves fixed (all of them for the trivial group; for SO(2) the scalars and
+the e3 part of vec fields; odd fields never). The equilibrium (obs* = hover at the goal, a* = hover
+thrust, zero moments) is itself fixed by the group, so trunk(obs*) already lies in that subspace and the
+shift keeps the policy exactly as equivariant as its trunk; P only removes the float rounding there.
+obs* is evaluated as one extra row of the same trunk call, so gradients see the constraint and the
+module stays a plain function of its input (the exports trace it like any other actor).
+
 Stochastic policy (SAC, PPO), equivariant as a distribution:
     u ~ N(mu(o), diag sigma(o)^2), a = squash(u); mu from the equivariant trunk, log sigma invariant:
     either one state-independent parameter per std slot, or extra "inv" outputs of the trunk
@@ -29,9 +38,9 @@ import torch
 from torch import nn
 
 from ..envs.layout import Field, Layout
-from ..symmetry.groups import check_group
+from ..symmetry.groups import check_group, rho
 from .linear import check_ensemble, check_input
-from .squash import Squash
+from .squash import Squash, unsquash
 
 __all__ = ["Actor", "StochasticActor", "Critic", "std_layout", "VALUE_LAYOUT"]
 
@@ -63,6 +72,14 @@ def _common_lead(a: torch.Tensor, b: torch.Tensor):
     return a, b.expand(*a.shape[:-1], b.shape[-1])
 
 
+def fixed_mask(layout: Layout, group: str) -> np.ndarray:
+    """(dim,) float64, 1 on the coordinates of ``layout`` that every element of ``group`` leaves fixed
+    (a generic element, theta = 1 rad and the sign flip, fixes exactly those), else 0."""
+    r = rho(layout, group, theta=1.0, sign=-1.0)[0]
+    eye = np.eye(layout.dim)
+    return np.array([float(np.allclose(r[i], eye[i], rtol=0.0, atol=1e-12)) for i in range(layout.dim)])
+
+
 class _Head(nn.Module):
     def __init__(self, trunk: nn.Module, obs_layout: Layout, group: str, ensemble: int | None):
         super().__init__()
@@ -70,6 +87,36 @@ class _Head(nn.Module):
         check_group(group)
         self.trunk, self.obs_layout, self.group = trunk, obs_layout, group
         self.ensemble = check_ensemble(ensemble)
+        self.anchored = False
+
+    def _set_anchor(self, anchor, act_layout: Layout, out_dim: int, dtype: torch.dtype) -> None:
+        """Register the anchor buffers (module docstring) for ``anchor`` = (obs* (obs_dim,), a* (act_dim,))
+        or None; the trunk has ``out_dim`` >= act_dim outputs, the extra ones (log-std) never shifted."""
+        if anchor is None:
+            return
+        try:
+            obs, act = anchor
+        except (TypeError, ValueError):
+            raise ValueError(f"anchor must be a pair (observation, action), got {anchor!r}") from None
+        obs = np.asarray(obs, dtype=np.float64).reshape(-1)
+        if obs.shape != (self.obs_layout.dim,) or not np.all(np.isfinite(obs)):
+            raise ValueError(f"anchor observation must be {self.obs_layout.dim} finite numbers, got {obs}")
+        pre, mask = np.zeros(out_dim), np.zeros(out_dim)
+        pre[:act_layout.dim] = unsquash(act_layout, act)
+        mask[:act_layout.dim] = fixed_mask(act_layout, self.group)
+        self.anchored = True
+        self.register_buffer("anchor_obs", torch.as_tensor(obs, dtype=dtype))
+        self.register_buffer("anchor_pre", torch.as_tensor(pre, dtype=dtype))
+        self.register_buffer("anchor_mask", torch.as_tensor(mask, dtype=dtype))
+
+    def _trunk(self, obs: torch.Tensor) -> torch.Tensor:
+        """trunk(obs), anchored when the head has an anchor (one extra row: obs*)."""
+        if not self.anchored:
+            return self.trunk(obs)
+        star = self.anchor_obs.to(obs.dtype)
+        star = star.expand(*obs.shape[:-2], 1, star.shape[0])
+        out = self.trunk(torch.cat([obs, star], dim=-2))
+        return out[..., :-1, :] - (out[..., -1:, :] - self.anchor_pre) * self.anchor_mask
 
     def _check(self, x: torch.Tensor, dim: int, name: str) -> None:
         check_input(x, dim, self.ensemble, name)
@@ -96,14 +143,15 @@ class Actor(_Head):
     """Deterministic policy o (B, obs_dim) -> a (B, act_dim) in [-1, 1] ((E, B, .) with ensemble=E)."""
 
     def __init__(self, trunk: nn.Module, obs_layout: Layout, act_layout: Layout, group: str,
-                 ensemble: int | None = None):
+                 ensemble: int | None = None, anchor=None, dtype: torch.dtype = torch.float32):
         super().__init__(trunk, obs_layout, group, ensemble)
         self.act_layout = act_layout
         self.squash = Squash(act_layout)
+        self._set_anchor(anchor, act_layout, act_layout.dim, dtype)
 
     def pre_squash(self, obs: torch.Tensor) -> torch.Tensor:
         self._check(obs, self.obs_layout.dim, "obs")
-        return self.trunk(obs)
+        return self._trunk(obs)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.squash(self.pre_squash(obs))
@@ -119,7 +167,8 @@ class StochasticActor(_Head):
 
     def __init__(self, trunk: nn.Module, obs_layout: Layout, act_layout: Layout, group: str,
                  ensemble: int | None = None, state_dependent_std: bool = True, log_std_init: float = -0.5,
-                 log_std_min: float = -5.0, log_std_max: float = 2.0, dtype: torch.dtype = torch.float32):
+                 log_std_min: float = -5.0, log_std_max: float = 2.0, dtype: torch.dtype = torch.float32,
+                 anchor=None):
         super().__init__(trunk, obs_layout, group, ensemble)
         if not log_std_min < log_std_max:
             raise ValueError(f"need log_std_min < log_std_max, got {log_std_min}, {log_std_max}")
@@ -137,11 +186,13 @@ class StochasticActor(_Head):
         else:
             lead = () if ensemble is None else (ensemble,)
             self.log_std = nn.Parameter(torch.full(lead + (slots.dim,), float(log_std_init), dtype=dtype))
+        out_dim = act_layout.dim + (slots.dim if self.state_dependent_std else 0)
+        self._set_anchor(anchor, act_layout, out_dim, dtype)
 
     def distribution(self, obs: torch.Tensor):
         """(mean (..., act_dim), log-std (..., act_dim)) of the pre-squash Gaussian."""
         self._check(obs, self.obs_layout.dim, "obs")
-        out = self.trunk(obs)
+        out = self._trunk(obs)
         d = self.act_layout.dim
         mu = out[..., :d]
         if self.state_dependent_std:  # tanh onto [log_std_min, log_std_max]
@@ -189,7 +240,7 @@ class StochasticActor(_Head):
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         """Deterministic action squash(mean) (the log-std is not computed)."""
         self._check(obs, self.obs_layout.dim, "obs")
-        return self.squash(self.trunk(obs)[..., :self.act_layout.dim])
+        return self.squash(self._trunk(obs)[..., :self.act_layout.dim])
 
 
 class Critic(_Head):

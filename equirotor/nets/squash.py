@@ -13,12 +13,13 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 from torch import nn
 
 from ..envs.layout import Layout
 
-__all__ = ["Squash", "layout_pieces", "log_one_minus_tanh_sq", "tanh_ratio"]
+__all__ = ["Squash", "layout_pieces", "log_one_minus_tanh_sq", "tanh_ratio", "unsquash"]
 
 # r^2 is clamped here before the square root: finite gradients at u = 0, and the value differs from
 # the exact one by at most r_tiny^2 / 3 ~ 3e-13 relative (the map stays exactly radial).
@@ -50,6 +51,27 @@ def layout_pieces(layout: Layout) -> tuple:
         else:
             pieces.append((vec, sl.start, sl.stop))
     return tuple(pieces)
+
+
+def unsquash(layout: Layout, a) -> np.ndarray:
+    """The pre-squash u (layout.dim,) float64 with ``Squash(layout)(u) = a`` for an action a whose scalar
+    components lie in (-1, 1) and whose vec fields have norm < 1 (atanh per scalar, radially per vec field)."""
+    a = np.asarray(a, dtype=np.float64).reshape(-1)
+    if a.shape != (layout.dim,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"action must be {layout.dim} finite numbers for layout {layout.name!r}, got {a}")
+    u = np.empty_like(a)
+    for vec, i, j in layout_pieces(layout):
+        v = a[i:j]
+        if vec:
+            r = float(np.linalg.norm(v))
+            if r >= 1.0:
+                raise ValueError(f"vec action {layout.name}[{i}:{j}] must have norm < 1 to be unsquashed, got {r}")
+            u[i:j] = v * (math.atanh(r) / r) if r > 0 else 0.0
+        else:
+            if np.any(np.abs(v) >= 1.0):
+                raise ValueError(f"action {layout.name}[{i}:{j}] must lie in (-1, 1) to be unsquashed, got {v}")
+            u[i:j] = np.arctanh(v)
+    return u
 
 
 class Squash(nn.Module):

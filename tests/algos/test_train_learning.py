@@ -6,13 +6,16 @@ CPU minutes.
 The best evaluated policy (run_dir/best) must
   * score clearly above a random policy on the benchmark of definitions §8 (10 evaluation episodes),
   * never crash in those episodes and end them near the goal (it holds position, not just passes by),
-  * hold a hover: started at rest at the goal, stay within 10 cm of it for 5 s.
+  * hold a hover on a vehicle 5 % heavier than the one it was trained for: started at rest at the goal,
+    stay within 10 cm of it for 5 s. (At the nominal vehicle the recipe's anchored actor commands
+    exactly hover there, so only an off-nominal vehicle tests the position loop.)
 """
 import numpy as np
 import pytest
 
 from equirotor.algos.config import DEMO, make_config
 from equirotor.algos.trainer import BEST_DIR, train
+from equirotor.dynamics import QuadParams
 from equirotor.evaluation import flight_metrics, fly
 from equirotor.evaluation.curves import evaluate_benchmark, make_eval_env, random_policy
 from equirotor.evaluation.policy import PolicyController
@@ -40,7 +43,8 @@ def test_td3_mod_emlp_learns_to_hold_position(tmp_path):
     assert learned.crash_rate == 0.0
     assert float(np.mean(learned.ex_tail)) < 0.15  # [m], last second of each episode
 
-    log = fly(ctrl, "hover", duration=5.0)
+    heavy = QuadParams().replace(m=1.05 * QuadParams().m)
+    log = fly(ctrl, "hover", params=heavy, duration=5.0)
     ex = np.linalg.norm(log.ex[:, 0], axis=1)
     assert ex.max() < 0.10, ex.max()
     assert np.isfinite(flight_metrics(log)["ex_rmse_cm"])

@@ -14,7 +14,7 @@ import onnx
 import pytest
 import torch
 
-from equirotor.envs import EnvConfig, QuadVecEnv, act_layout, obs_layout
+from equirotor.envs import ActionScale, EnvConfig, QuadVecEnv, act_layout, equilibrium_observation, obs_layout
 from equirotor.envs.layout import AGENTS
 from equirotor.export import (
     SIDECAR_KEYS, SIDECAR_NAME, ExportParityError, export_actors, export_run, load_actors, load_run, onnx_to_c,
@@ -44,13 +44,14 @@ def _perturbed(net: torch.nn.Module, seed: int) -> torch.nn.Module:
     return net.eval()
 
 
-def make_actors(framework: str, family: str, kind: str = "det", seed: int = 0) -> dict:
+def make_actors(framework: str, family: str, kind: str = "det", seed: int = 0, anchored: bool = False) -> dict:
     out = {}
     for i, agent in enumerate(AGENTS[framework]):
+        anchor = (equilibrium_observation(agent), ActionScale().hover_action(agent)) if anchored else None
         if kind == "det":
-            net = build_actor(framework, agent, family)
+            net = build_actor(framework, agent, family, anchor=anchor)
         else:
-            net = build_stochastic_actor(framework, agent, family, state_dependent_std=(kind == "sac"))
+            net = build_stochastic_actor(framework, agent, family, state_dependent_std=(kind == "sac"), anchor=anchor)
         out[agent] = _perturbed(net, 100 * seed + i)
     return out
 
@@ -194,6 +195,29 @@ def test_stochastic_actors_export_their_mean(tmp_path, kind):
     assert np.allclose(mean, a.double().numpy(), atol=1e-7)
     y = run_onnx(tmp_path / "onnx" / "trans_actor.onnx", {"obs": obs})[0]
     assert np.max(np.abs(y - mean)) <= TOL
+
+
+@needs_cc
+@pytest.mark.parametrize("kind", ["det", "sac"])
+@pytest.mark.parametrize("framework,family", [("mod", "emlp"), ("mono", "mlp")])
+def test_anchored_actors_export_with_their_anchor(tmp_path, framework, family, kind):
+    """An anchored actor (TrainConfig.actor_anchor) is a plain function of its input: every format
+    reproduces it, and the exported policy still commands hover at the hover equilibrium."""
+    actors = make_actors(framework, family, kind=kind, seed=6, anchored=True)
+    for fmt in ("onnx", "torchscript", "c"):
+        res = export_actors(actors, fmt, tmp_path / fmt, framework=framework, family=family, n_check=64)
+        assert all(v <= TOL for v in res.parity.values()), (fmt, res.parity)
+    exe = _compile(tmp_path, tmp_path / "c")
+    for agent in AGENTS[framework]:
+        hover = ActionScale().hover_action(agent)
+        star = np.stack([equilibrium_observation(agent)] * 3)
+        obs = np.concatenate([star, fresh_obs(agent, 5)])
+        ref = torch_act(actors[agent], obs)
+        assert np.max(np.abs(ref[:3] - hover)) <= TOL
+        assert_nontrivial(ref[3:])
+        y = run_onnx(tmp_path / "onnx" / f"{agent}_actor.onnx", {"obs": obs})[0]
+        assert np.max(np.abs(y - ref)) <= TOL
+        assert np.max(np.abs(run_c_program(exe, agent, obs) - ref)) <= TOL
 
 
 def test_float64_actor_exports_as_float32(tmp_path):
