@@ -4,7 +4,7 @@
    number of gradient steps per env step (default 1, batch 256, the paper's network sizes), for
    every registered algorithm x network family, on the modular framework (CTDE) and mono:
        python bench/bench_train.py throughput [--steps 3000] [--algos td3 sac ppo] [--families mlp emlp inv]
-           [--threads 1]
+           [--threads 1] [--set key=value ...]
    Reported: wall-clock and process-CPU rates (the CPU-time rate is what the process would get on an
    idle core; on a shared machine the wall rate is lower) and the ratio to TD3 mod-mlp.
 2. Time-to-policy: the recipe over many seeds, ``--processes`` (default 2) trained at once, one per
@@ -52,9 +52,10 @@ from equirotor.algos.trainer import Trainer, segment_seed  # noqa: E402
 from equirotor.envs.vec_env import QuadVecEnv  # noqa: E402
 
 
-def throughput(algo: str, framework: str, family: str, steps: int, num_envs: int, ups: float, ctde: bool = True):
+def throughput(algo: str, framework: str, family: str, steps: int, num_envs: int, ups: float, ctde: bool = True,
+               overrides=()):
     cfg = make_config(framework=framework, net=family, algo=algo, ctde=ctde, num_envs=num_envs,
-                      updates_per_step=ups, learning_starts=512, total_steps=10 ** 7)
+                      updates_per_step=ups, learning_starts=512, total_steps=10 ** 7, overrides=tuple(overrides))
     env = QuadVecEnv(framework, num_envs, mode="train", seed=segment_seed(0, 0))
     a = build_algorithm(algo, ProblemSpec.from_env(env), cfg, seed=0)
     obs, _ = env.reset(seed=1)
@@ -84,13 +85,13 @@ def cmd_throughput(args):
     torch.set_num_threads(args.threads)
     algos = [x for x in args.algos if x in algorithm_names()]
     print(f"env steps/s, {args.ups} gradient steps per env step, batch 256, paper sizes, num_envs {args.num_envs}, "
-          f"{args.threads} torch thread(s)")
+          f"{args.threads} torch thread(s), overrides {args.set}")
     print(f"{'algo':5s} {'framework':9s} {'family':6s} {'wall/s':>8s} {'cpu/s':>8s} {'upd/step':>8s} {'cpu ratio':>9s}")
     ref = None
     for fw in args.frameworks:
         for algo in algos:
             for fam in args.families:
-                wall, cpu, ups = throughput(algo, fw, fam, args.steps, args.num_envs, args.ups)
+                wall, cpu, ups = throughput(algo, fw, fam, args.steps, args.num_envs, args.ups, overrides=args.set)
                 if ref is None:
                     ref = cpu
                 print(f"{algo:5s} {fw:9s} {fam:6s} {wall:8.0f} {cpu:8.0f} {ups:8.2f} {cpu / ref:9.2f}", flush=True)
@@ -247,6 +248,8 @@ def main(argv=None):
     t.add_argument("--families", nargs="+", default=["mlp", "emlp", "inv"])
     t.add_argument("--frameworks", nargs="+", default=["mod", "mono"])
     t.add_argument("--threads", type=int, default=1, help="torch threads (1 = the training default)")
+    t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a config override, e.g. --set actor_anchor=true --set batch_size=128 (repeatable)")
     t.set_defaults(func=cmd_throughput)
     q = sub.add_parser("time-to-policy")
     q.add_argument("--presets", nargs="+", default=["mod-emlp"])
