@@ -235,7 +235,7 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
                    "24k env steps unless --steps is given")
     p.add_argument("--demo", action="store_true",
                    help="the README's first command: a 16k-step mod-emlp TD3 run with --quick (seed 3), then --fly "
-                   "figure8 and the five named flight tests")
+                   "figure8 and the five named flight tests (network alone and +ff)")
     p.add_argument("--fly", nargs="?", const="figure8", default=None, metavar="TRAJECTORY",
                    help="after training, fly the policy and the geometric controller (default figure8)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -302,19 +302,25 @@ def _run_train(args) -> int:
 
 
 def _print_flight_suite(policy_dir) -> None:
-    """One line per named flight test of the kept policy with the reference feed-forward: e_x, e_Omega,
-    crashed (the demo's summary; its figure-eight table above has the network alone too)."""
+    """One line per named flight test of the kept policy, flown by the network alone and with the
+    reference feed-forward: e_x, e_Omega and the crash of each (the demo's summary)."""
     from .evaluation.policy import PolicyController
     from .evaluation.suite import FLIGHT_TESTS, fly_suite
 
-    results = fly_suite(PolicyController.from_run(policy_dir, feedforward=True), FLIGHT_TESTS)
-    print("named flight tests (best policy +ff): e_x RMSE [cm], e_Omega RMSE [deg/s]")
-    for r in results:
-        m = r.metrics
-        state = f"CRASHED at {r.crash_time_s:.2f} s" if r.crashed else "no crash"
-        print(f"  {r.test.label:10s} e_x {m['ex_rmse_cm']:7.2f}  e_Omega {m['eW_rmse_degs']:7.2f}  {state}")
-    n = sum(r.crashed for r in results)
-    print(f"  {n} of {len(results)} crashed")
+    modes = {label: fly_suite(PolicyController.from_run(policy_dir, feedforward=ff), FLIGHT_TESTS)
+             for label, ff in (("network alone", False), ("+ff", True))}
+    print("named flight tests (best policy): e_x RMSE [cm] / e_Omega RMSE [deg/s]")
+    print(f"  {'test':10s}" + "".join(f"  {label:>28s}" for label in modes))
+    for i, test in enumerate(FLIGHT_TESTS):
+        cells = []
+        for results in modes.values():
+            r = results[i]
+            m = r.metrics
+            cells.append(f"CRASHED at {r.crash_time_s:.2f} s" if r.crashed
+                         else f"{m['ex_rmse_cm']:7.2f} / {m['eW_rmse_degs']:6.2f}  no crash")
+        print(f"  {test.label:10s}" + "".join(f"  {c:>28s}" for c in cells))
+    print("  crashed: " + ", ".join(f"{sum(r.crashed for r in results)} of {len(results)} {label}"
+                                    for label, results in modes.items()))
 
 
 # -- sweep (grids of training runs; implementation in equirotor.sweep) -----------------------------

@@ -181,3 +181,28 @@ def test_fly_table_of_a_policy_that_crashes(tmp_path, capsys, monkeypatch):
     assert rows["falling"].split()[1:4] == ["1", "of", "1"] and "–" in rows["falling"]
     assert any(line.startswith("falling: 1 of 1 vehicle(s) crashed") for line in lines)
     assert math.isfinite(FlightLog.load(tmp_path / "f.npz").crash_t[0])
+
+
+def test_demo_suite_shows_both_modes_and_their_crashes(tmp_path, capsys, monkeypatch):
+    """The demo's summary flies the named tests by the network alone and +ff, one column each, and
+    counts the crashes of each (a zero-thrust stand-in crashes alone; the geometric controller stands
+    in for +ff)."""
+    from equirotor import cli
+    from equirotor.evaluation import policy as P
+
+    class Falling:
+        name = "falling"
+
+        def __call__(self, state, ref, dt):
+            return np.zeros(state.n), np.zeros((state.n, 3))
+
+    monkeypatch.setattr(P.PolicyController, "from_run",
+                        classmethod(lambda cls, run, feedforward=False, **kw: "geometric" if feedforward else Falling()))
+    cli._print_flight_suite(tmp_path)
+    lines = capsys.readouterr().out.splitlines()
+    assert "network alone" in lines[1] and "+ff" in lines[1]
+    rows = {line.split()[0]: line for line in lines[2:7]}
+    assert set(rows) == {"hover", "takeoff", "landing", "circle", "figure8"}
+    for row in rows.values():
+        assert row.count("CRASHED at") == 1 and row.rstrip().endswith("no crash")
+    assert lines[7].strip() == "crashed: 5 of 5 network alone, 0 of 5 +ff"
