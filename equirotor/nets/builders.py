@@ -28,7 +28,6 @@ from __future__ import annotations
 
 from typing import Sequence
 
-import numpy as np
 import torch
 from torch import nn
 
@@ -87,17 +86,6 @@ def _common(family, hidden, default, ensemble, dtype, activation):
     return hidden, check_ensemble(ensemble), check_dtype(dtype)
 
 
-def _anchor_spec(anchor) -> list | None:
-    """JSON form [obs*, a*] of an actor anchor (or None); the heads validate the values."""
-    if anchor is None:
-        return None
-    try:
-        obs, act = anchor
-    except (TypeError, ValueError):
-        raise ValueError(f"anchor must be a pair (observation, action), got {anchor!r}") from None
-    return [[float(v) for v in np.asarray(obs).reshape(-1)], [float(v) for v in np.asarray(act).reshape(-1)]]
-
-
 def build_actor(framework: str, agent: str, family: str, hidden: Sequence[int] | None = None,
                 ensemble: int | None = None, dtype: torch.dtype = torch.float32, activation: str = "tanh",
                 out_gain: float = 1.0, anchor=None) -> Actor:
@@ -110,13 +98,12 @@ def build_actor(framework: str, agent: str, family: str, hidden: Sequence[int] |
     group = _net_group(family, actor_group(framework, agent))
     o, a = obs_layout(agent), act_layout(agent)
     trunk = build_trunk(family, o, a, group, hidden, ensemble, dtype, activation, out_gain)
-    spec_anchor = _anchor_spec(anchor)
-    net = Actor(trunk, o, a, group, ensemble, anchor=spec_anchor, dtype=dtype)
+    net = Actor(trunk, o, a, group, ensemble, anchor=anchor, dtype=dtype)
     net.family = family
     net.build_spec = dict(builder="actor", framework=framework, agent=agent, family=family, hidden=list(hidden),
                           ensemble=ensemble, dtype=_dtype_name(dtype), activation=activation, out_gain=out_gain)
-    if spec_anchor is not None:  # absent, not None, when unanchored: older sidecars read the same
-        net.build_spec["anchor"] = spec_anchor
+    if net.anchored:  # absent, not None, when unanchored: older sidecars read the same
+        net.build_spec["anchor"] = net.anchor
     return net
 
 
@@ -138,16 +125,15 @@ def build_stochastic_actor(framework: str, agent: str, family: str, hidden: Sequ
     o, a = obs_layout(agent), act_layout(agent)
     out = a.concat(std_layout(a)[0], name=f"{a.name}+logstd") if state_dependent_std else a
     trunk = build_trunk(family, o, out, group, hidden, ensemble, dtype, activation, out_gain)
-    spec_anchor = _anchor_spec(anchor)
     net = StochasticActor(trunk, o, a, group, ensemble, state_dependent_std, log_std_init, log_std_min,
-                          log_std_max, dtype=dtype, anchor=spec_anchor)
+                          log_std_max, dtype=dtype, anchor=anchor)
     net.family = family
     net.build_spec = dict(builder="stochastic_actor", framework=framework, agent=agent, family=family,
                           hidden=list(hidden), ensemble=ensemble, dtype=_dtype_name(dtype), activation=activation,
                           state_dependent_std=bool(state_dependent_std), log_std_init=float(log_std_init),
                           log_std_min=float(log_std_min), log_std_max=float(log_std_max), out_gain=out_gain)
-    if spec_anchor is not None:
-        net.build_spec["anchor"] = spec_anchor
+    if net.anchored:
+        net.build_spec["anchor"] = net.anchor
     return net
 
 

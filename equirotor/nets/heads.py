@@ -76,8 +76,7 @@ def fixed_mask(layout: Layout, group: str) -> np.ndarray:
     """(dim,) float64, 1 on the coordinates of ``layout`` that every element of ``group`` leaves fixed
     (a generic element, theta = 1 rad and the sign flip, fixes exactly those), else 0."""
     r = rho(layout, group, theta=1.0, sign=-1.0)[0]
-    eye = np.eye(layout.dim)
-    return np.array([float(np.allclose(r[i], eye[i], rtol=0.0, atol=1e-12)) for i in range(layout.dim)])
+    return np.all(np.abs(r - np.eye(layout.dim)) <= 1e-12, axis=1).astype(np.float64)
 
 
 class _Head(nn.Module):
@@ -87,11 +86,16 @@ class _Head(nn.Module):
         check_group(group)
         self.trunk, self.obs_layout, self.group = trunk, obs_layout, group
         self.ensemble = check_ensemble(ensemble)
-        self.anchored = False
+        self.anchor = None  # [obs*, a*] as float lists (the build spec's form), or None
+
+    @property
+    def anchored(self) -> bool:
+        return self.anchor is not None
 
     def _set_anchor(self, anchor, act_layout: Layout, out_dim: int, dtype: torch.dtype) -> None:
-        """Register the anchor buffers (module docstring) for ``anchor`` = (obs* (obs_dim,), a* (act_dim,))
-        or None; the trunk has ``out_dim`` >= act_dim outputs, the extra ones (log-std) never shifted."""
+        """Validate ``anchor`` = (obs* (obs_dim,), a* (act_dim,)) or None, keep it as ``self.anchor`` and
+        register its buffers (module docstring); the trunk has ``out_dim`` >= act_dim outputs, the extra
+        ones (log-std) never shifted."""
         if anchor is None:
             return
         try:
@@ -101,10 +105,11 @@ class _Head(nn.Module):
         obs = np.asarray(obs, dtype=np.float64).reshape(-1)
         if obs.shape != (self.obs_layout.dim,) or not np.all(np.isfinite(obs)):
             raise ValueError(f"anchor observation must be {self.obs_layout.dim} finite numbers, got {obs}")
+        act = np.asarray(act, dtype=np.float64).reshape(-1)
         pre, mask = np.zeros(out_dim), np.zeros(out_dim)
         pre[:act_layout.dim] = unsquash(act_layout, act)
         mask[:act_layout.dim] = fixed_mask(act_layout, self.group)
-        self.anchored = True
+        self.anchor = [obs.tolist(), act.tolist()]
         self.register_buffer("anchor_obs", torch.as_tensor(obs, dtype=dtype))
         self.register_buffer("anchor_pre", torch.as_tensor(pre, dtype=dtype))
         self.register_buffer("anchor_mask", torch.as_tensor(mask, dtype=dtype))
@@ -113,8 +118,7 @@ class _Head(nn.Module):
         """trunk(obs), anchored when the head has an anchor (one extra row: obs*)."""
         if not self.anchored:
             return self.trunk(obs)
-        star = self.anchor_obs.to(obs.dtype)
-        star = star.expand(*obs.shape[:-2], 1, star.shape[0])
+        star = self.anchor_obs.expand(*obs.shape[:-2], 1, self.anchor_obs.shape[0])
         out = self.trunk(torch.cat([obs, star], dim=-2))
         return out[..., :-1, :] - (out[..., -1:, :] - self.anchor_pre) * self.anchor_mask
 

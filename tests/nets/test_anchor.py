@@ -27,10 +27,14 @@ def _anchor(agent):
 
 
 def _build(kind, framework, agent, family, dtype=torch.float32, anchor=None, ensemble=None):
-    if kind == "det":
-        return build_actor(framework, agent, family, dtype=dtype, anchor=anchor, ensemble=ensemble)
-    return build_stochastic_actor(framework, agent, family, dtype=dtype, anchor=anchor, ensemble=ensemble,
-                                  state_dependent_std=(kind == "sac"))
+    """A freshly built actor, initialised from a fixed seed (not from whatever the global RNG holds
+    after the tests that ran before)."""
+    with torch.random.fork_rng():
+        torch.manual_seed(0)
+        if kind == "det":
+            return build_actor(framework, agent, family, dtype=dtype, anchor=anchor, ensemble=ensemble)
+        return build_stochastic_actor(framework, agent, family, dtype=dtype, anchor=anchor, ensemble=ensemble,
+                                      state_dependent_std=(kind == "sac"))
 
 
 def _perturb(net, seed=1):
