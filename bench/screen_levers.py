@@ -35,22 +35,16 @@ import torch
 from equirotor.algos.config import make_config
 from equirotor.algos.trainer import Trainer
 from equirotor.dynamics.state import QuadState
-from equirotor.envs.initial import euler_zyx, sample_integrals
+from equirotor.envs.initial import draw_initial, euler_zyx, sample_integrals
 from equirotor.evaluation.policy import PolicyController
 from equirotor.evaluation.suite import FLIGHT_TESTS, GENERALISATION_TESTS, fly_suite
 
 
 def _draw_raw(env, b: int) -> dict:
-    """The draws of ``envs.initial.sample_initial`` in its order, kept as angles so that a scale can
-    act on the tilt before the attitude is built (c = 1 gives the package's states exactly)."""
+    """The env's initial-state draws in the order of its own ``_draw_init``, kept as angles so that a
+    scale can act on the tilt before the attitude is built (c = 1 gives the package's states exactly)."""
     d, rng = env._init_dist, env._rng_init
-    u = lambda *shape: rng.uniform(-1.0, 1.0, size=shape)  # noqa: E731
-    rest = rng.random(b) < d.p_rest
-    x, v, tilt, W = d.x * u(b, 3), d.v * u(b, 3), d.tilt * u(b, 2), d.Omega * u(b, 3)
-    yaw, off = d.yaw * u(b), d.b1d_offset * u(b)
-    for a in (x, v, tilt, W):
-        a[rest] = 0.0
-    return {"x": x, "v": v, "tilt": tilt, "W": W, "yaw": yaw, "off": off, "eI": sample_integrals(b, d, rng)}
+    return {**draw_initial(b, d, rng), "eI": sample_integrals(b, d, rng)}
 
 
 def _curriculum(env, scale) -> None:

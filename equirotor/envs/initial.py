@@ -21,7 +21,8 @@ import numpy as np
 
 from ..dynamics.state import QuadState
 
-__all__ = ["InitDistribution", "TRAIN_INIT", "EVAL_INIT", "sample_initial", "sample_integrals", "euler_zyx", "coerce_nonnegative_fields"]
+__all__ = ["InitDistribution", "TRAIN_INIT", "EVAL_INIT", "draw_initial", "sample_initial", "sample_integrals", "euler_zyx",
+           "coerce_nonnegative_fields"]
 
 
 def coerce_nonnegative_fields(obj) -> None:
@@ -94,30 +95,32 @@ def euler_zyx(yaw, pitch, roll) -> np.ndarray:
     return R
 
 
+def draw_initial(n: int, dist: InitDistribution, rng: np.random.Generator) -> dict:
+    """The raw draws of n initial states about a goal at the origin, before the attitude is built:
+    {"x" (n, 3) [m], "v" (n, 3) [m/s], "tilt" (n, 2) roll, pitch [rad], "W" (n, 3) [rad/s], "yaw" (n,)
+    [rad], "off" (n,) heading offset of b1d [rad]}, zero where a vehicle starts at rest.
+    Every draw is made for every vehicle in a fixed order, so the stream of random numbers consumed
+    does not depend on which vehicles start at rest."""
+    u = lambda *shape: rng.uniform(-1.0, 1.0, size=shape)  # noqa: E731
+    rest = rng.random(n) < dist.p_rest
+    out = {"x": dist.x * u(n, 3), "v": dist.v * u(n, 3), "tilt": dist.tilt * u(n, 2), "W": dist.Omega * u(n, 3)}
+    if rest.any():
+        for a in out.values():
+            a[rest] = 0.0
+    out["yaw"], out["off"] = dist.yaw * u(n), dist.b1d_offset * u(n)
+    return out
+
+
 def sample_initial(n: int, dist: InitDistribution, rng: np.random.Generator):
-    """Draw n initial states about a goal at the origin.
+    """Draw n initial states about a goal at the origin (:func:`draw_initial`).
 
     Returns:
         (state QuadState (n vehicles; x relative to the goal), yaw (n,) [rad], b1d heading
         psi_d = yaw + offset (n,) [rad]).
-    Every draw is made for every vehicle in a fixed order, so the stream of random numbers consumed
-    does not depend on which vehicles start at rest.
     """
-    u = lambda *shape: rng.uniform(-1.0, 1.0, size=shape)  # noqa: E731
-    rest = rng.random(n) < dist.p_rest
-    x = dist.x * u(n, 3)
-    v = dist.v * u(n, 3)
-    tilt = dist.tilt * u(n, 2)
-    W = dist.Omega * u(n, 3)
-    yaw = dist.yaw * u(n)
-    off = dist.b1d_offset * u(n)
-    if rest.any():
-        x[rest] = 0.0
-        v[rest] = 0.0
-        tilt[rest] = 0.0
-        W[rest] = 0.0
-    R = euler_zyx(yaw, tilt[:, 1], tilt[:, 0])
-    return QuadState(x, v, R, W), yaw, yaw + off
+    d = draw_initial(n, dist, rng)
+    R = euler_zyx(d["yaw"], d["tilt"][:, 1], d["tilt"][:, 0])
+    return QuadState(d["x"], d["v"], R, d["W"]), d["yaw"], d["yaw"] + d["off"]
 
 
 def sample_integrals(n: int, dist: InitDistribution, rng: np.random.Generator):
