@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shutil
 import time
 import types
 from pathlib import Path
@@ -155,11 +156,11 @@ def fly_evaluations(run: Path, min_benchmark: float) -> None:
             print(f"{kind.name:8s} {d.name} {bench:.4f}  " + "  ".join(cells), flush=True)
 
 
-def _pair(text: str, name: str) -> tuple:
+def _pair(text: str, name: str, form: str) -> tuple:
     try:
         a, b = (float(x) for x in text.split(":"))
     except ValueError:
-        raise SystemExit(f"{name} takes A:B (two numbers), got {text!r}") from None
+        raise SystemExit(f"{name} takes {form} (two numbers), got {text!r}") from None
     return a, b
 
 
@@ -172,21 +173,26 @@ def main(argv=None) -> None:
     p.add_argument("--curriculum", default=None, metavar="C0:T", help="initial-state scale C0 growing to 1 by T")
     p.add_argument("--anneal", default=None, metavar="THR:A", help="anneal the rates over A env steps from THR")
     p.add_argument("--min-benchmark", type=float, default=0.85, help="fly evaluations at least this good")
-    p.add_argument("--out", type=Path, default=Path("runs/screen"))
+    p.add_argument("--out", type=Path, default=Path("runs/screen"),
+                   help="parent folder of the run (s<seed>[-<lever>...]; default runs/screen)")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     ema = tuple(int(h) for h in args.ema.split(",") if h)
     if any(h <= 0 for h in ema):
         raise SystemExit(f"--ema horizons must be > 0 env steps, got {args.ema!r}")
-    curriculum = _pair(args.curriculum, "--curriculum") if args.curriculum else None
+    curriculum = _pair(args.curriculum, "--curriculum", "C0:T") if args.curriculum else None
     if curriculum is not None and not (0.0 < curriculum[0] <= 1.0 and curriculum[1] > 0):
         raise SystemExit(f"--curriculum C0:T needs 0 < C0 <= 1 and T > 0, got {args.curriculum!r}")
-    anneal = _pair(args.anneal, "--anneal") if args.anneal else None
+    anneal = _pair(args.anneal, "--anneal", "THR:A") if args.anneal else None
     if anneal is not None and not anneal[1] > 0:
         raise SystemExit(f"--anneal THR:A needs A > 0 env steps, got {args.anneal!r}")
     overrides = list(args.set) + ([f"total_steps={args.steps}"] if args.steps else [])
     cfg = make_config("mod-emlp", algo="td3", seed=args.seed, overrides=overrides, quick=True)
-    run = args.out / f"s{args.seed}"
+    # one folder per seed and lever set, so that screening several levers of a seed keeps each run
+    tags = [f"ema{args.ema}" if ema else "", f"cur{args.curriculum}" if curriculum else "",
+            f"ann{args.anneal}" if anneal else "", f"steps{args.steps}" if args.steps else ""] + list(args.set)
+    run = args.out / "-".join([f"s{args.seed}"] + [t.replace(":", "_").replace("=", "_") for t in tags if t])
+    shutil.rmtree(run / "evals", ignore_errors=True)  # a rerun starts afresh (the trainer rewrites the rest)
     t0 = time.perf_counter()
     ScreenTrainer(cfg, run, ema=ema, curriculum=curriculum, anneal=anneal).run()
     print(f"trained in {time.perf_counter() - t0:.0f} s; flights of the evaluations >= {args.min_benchmark}:")
