@@ -28,14 +28,12 @@ import json
 import math
 import shutil
 import time
-import types
 from pathlib import Path
 
 import torch
 
 from equirotor.algos.config import make_config
 from equirotor.algos.trainer import Trainer
-from equirotor.dynamics.state import QuadState
 from equirotor.envs.initial import draw_initial, euler_zyx, sample_integrals
 from equirotor.evaluation.policy import PolicyController
 from equirotor.evaluation.suite import FLIGHT_TESTS, GENERALISATION_TESTS, fly_suite
@@ -48,25 +46,34 @@ def _draw_raw(env, b: int) -> dict:
     return {**draw_initial(b, d, rng), "eI": sample_integrals(b, d, rng)}
 
 
-def _curriculum(env, scale) -> None:
-    """Make the training env ``env`` start its episodes with error ranges scaled by ``scale()``."""
-    if not env._anchor_goal:
-        raise SystemExit("--curriculum needs the stabilise task")
-    # an instance attribute, so that the pools that reset(seed) builds draw this way too
-    env._draw_init = lambda b: _draw_raw(env, b)
-    env._init_pool._draw, env._init_pool._buf = env._draw_init, None
+class _ScaledPool:
+    """Hands out the raw draws of ``pool`` as the rows the env's own reset expects, their error ranges
+    scaled by ``scale()`` at the time of the reset."""
 
-    def reset_rows(self, idx):
-        k, c = idx.shape[0], scale()
-        st = self._init_pool.take(k)
+    def __init__(self, pool, scale):
+        self.pool, self.scale = pool, scale
+
+    def take(self, k: int) -> dict:
+        st, c = self.pool.take(k), self.scale()
         tilt = c * st["tilt"]
-        init = QuadState(c * st["x"], c * st["v"], euler_zyx(st["yaw"], tilt[:, 1], tilt[:, 0]), c * st["W"])
-        self.origin[idx] = 0.0
-        self.psi0[idx] = st["yaw"] + c * st["off"]
-        self._plant.reset(init, idx, self._dr_pool.take(k) if self._dr else None)
-        self._start_rows(idx, init, c * st["eI"])
+        return {"x": c * st["x"], "v": c * st["v"], "R": euler_zyx(st["yaw"], tilt[:, 1], tilt[:, 0]),
+                "W": c * st["W"], "yaw": st["yaw"], "psi_d": st["yaw"] + c * st["off"], "eI": c * st["eI"]}
 
-    env._reset_rows = types.MethodType(reset_rows, env)
+
+def _curriculum(env, scale) -> None:
+    """Make the training env ``env`` start its episodes with error ranges scaled by ``scale()``; its
+    reset is the package's own, only the pool it takes the initial states from is wrapped."""
+    # instance attributes: the pools that reset(seed) builds anew draw raw and get wrapped too
+    env._draw_init = lambda b: _draw_raw(env, b)
+    reseed = env._seed
+
+    def seed_and_wrap(seed):
+        reseed(seed)
+        env._init_pool = _ScaledPool(env._init_pool, scale)
+
+    env._seed = seed_and_wrap
+    env._init_pool._draw, env._init_pool._buf = env._draw_init, None
+    env._init_pool = _ScaledPool(env._init_pool, scale)
 
 
 class ScreenTrainer(Trainer):
@@ -97,10 +104,10 @@ class ScreenTrainer(Trainer):
         self._write_actors(self.run_dir / "evals" / kind / f"{self.env_steps:06d}", rec)
 
     def _start_anneal(self) -> None:
-        self.anneal_at, length = self.env_steps, self.anneal[1]
+        self.anneal_at = s0 = self.env_steps
+        length = self.anneal[1]
         for name in ("actor_lr", "critic_lr"):
             base = getattr(self.algo, name)
-            s0 = self.env_steps
             lr0, lr_min = base(s0), base.lr_min
 
             def annealed(t, base=base, lr0=lr0, lr_min=lr_min, s0=s0):
