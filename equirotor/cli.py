@@ -215,7 +215,7 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
     g.add_argument("--ctde", dest="ctde", action="store_true", default=None,
                    help="modular: centralised critics (default)")
     g.add_argument("--dtde", dest="ctde", action="store_false", help="modular: decentralised critics")
-    p.add_argument("--seed", type=int, default=None, help="seed (default: 0; with --demo the demo's seed, 5)")
+    p.add_argument("--seed", type=int, default=None, help="seed (default: 0; with --demo the demo's own, equirotor.algos.config.DEMO)")
     p.add_argument("--seeds", default=None, metavar="LIST", help="train several seeds, e.g. 0-9 or 0,3,5")
     p.add_argument("--processes", type=int, default=None,
                    help="parallel processes for --seeds (default: one per CPU core)")
@@ -232,7 +232,7 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
                    "32 vehicles with 2.5 s training episodes starting with random leaky integrals, batch 128, "
                    "invariant critics behind emlp actors, twice the paper's learning rates on one 36k cosine cycle, "
                    "actors anchored to command hover at the hover equilibrium; "
-                   "24k env steps unless --steps is given")
+                   "the recipe's budget (equirotor.algos.config.QUICK_STEPS) unless --steps is given")
     p.add_argument("--demo", action="store_true",
                    help="the README's first command: a 16k-step mod-emlp TD3 run with --quick (seed 3), then --fly "
                    "figure8 and the five named flight tests (network alone and +ff)")

@@ -369,7 +369,7 @@ _SUB = {"td3": TD3Config, "sac": SACConfig, "ppo": PPOConfig}
 #   "The quick recipe").
 # * actor_lr = 6e-4, critic_lr = 4e-4 (twice definitions §7's) on one cosine cycle of 36k env steps
 #   (lr_restarts = 1, lr_restart_period = 36000): the rates start at twice the paper's and have fallen
-#   to its values by ~18k and to half of them by the end of a 24k run (QUICK_STEPS). The paper's
+#   to its values by ~18k, to half of them by 24k and to a quarter by the end of a 28k run (QUICK_STEPS). The paper's
 #   schedule over its 300k horizon (schedule_steps) holds the rates near their maximum for a whole
 #   quick run (>= 98 % of the maximum at 24k). Over ten seeds: benchmark >= 0.9 from 6 to 7, the
 #   weakest peak from 0.713 to 0.868, flights without a crash (+ff) from 9 to 10 (docs/design.md). At a
@@ -387,15 +387,19 @@ QUICK = ("td3.tau=0.05", "num_envs=32", "env.max_steps_train=500", "batch_size=1
 # presets keep their own critics, so the frameworks differ only where the paper's do)
 QUICK_EMLP = ("critic_net=inv",)
 
-# env steps of a quick run when no --steps is given (the recipe's budget: minutes on two cores)
-QUICK_STEPS = 24_000
+# env steps of a quick run when no --steps is given (the recipe's budget: minutes on two cores). 28k
+# rather than 24k: no schedule depends on the budget, so a 28k run is the 24k run plus two more
+# evaluations, and the kept policy (the benchmark peak) can only move to a later, higher one. Over the
+# thirty seeds of docs/design.md this lifted benchmark >= 0.9 from 25 to 27 and every target from 24
+# to 25, at about 15 % more wall time (174-238 s a seed, two at a time); 32k rescued no more seeds.
+QUICK_STEPS = 28_000
 
 # The README's first command (``equirotor train --demo``): a short mod-emlp TD3 run with QUICK,
-# then the figure-eight flight test beside the geometric controller. It stops at 16k env steps, two
-# thirds of the recipe's budget, so that install, training and flights fit in five minutes on a fresh
+# then the figure-eight flight test beside the geometric controller. It stops at 16k env steps, four
+# sevenths of the recipe's budget, so that install, training and flights fit in five minutes on a fresh
 # 2-core machine; the recipe's schedules do not depend on where a run stops, so this is the first 16k
-# of the seed's 24k run. Seed 3 reaches 0.921 at 16k in the ten-seed table of docs/design.md, the
-# highest of the ten by 16k (seeds 1 and 6: 0.911 and 0.909; its 24k best is 0.930).
+# of the seed's 28k run. Seed 3 reaches 0.921 at 16k in the ten-seed table of docs/design.md, the
+# highest of the ten by 16k (seeds 1 and 6: 0.911 and 0.909; its 24k best is 0.930, its 28k best 0.933).
 # ``--demo --seed S`` trains another seed, ``--steps N`` another budget.
 DEMO = {"preset": "mod-emlp", "algo": "td3", "total_steps": 16_000, "seed": 3}
 
