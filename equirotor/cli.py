@@ -215,7 +215,7 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
     g.add_argument("--ctde", dest="ctde", action="store_true", default=None,
                    help="modular: centralised critics (default)")
     g.add_argument("--dtde", dest="ctde", action="store_false", help="modular: decentralised critics")
-    p.add_argument("--seed", type=int, default=None, help="seed (default: 0; with --demo the demo's own, equirotor.algos.config.DEMO)")
+    p.add_argument("--seed", type=int, default=None, help="seed (default: 0; with --demo the demo's, see --demo)")
     p.add_argument("--seeds", default=None, metavar="LIST", help="train several seeds, e.g. 0-9 or 0,3,5")
     p.add_argument("--processes", type=int, default=None,
                    help="parallel processes for --seeds (default: one per CPU core)")

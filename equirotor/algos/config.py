@@ -391,7 +391,8 @@ QUICK_EMLP = ("critic_net=inv",)
 # rather than 24k: no schedule depends on the budget, so a 28k run is the 24k run plus two more
 # evaluations, and the kept policy (the benchmark peak) can only move to a later, higher one. Over the
 # thirty seeds of docs/design.md this lifted benchmark >= 0.9 from 25 to 27 and every target from 24
-# to 25, at about 15 % more wall time (174-238 s a seed, two at a time); 32k rescued no more seeds.
+# to 25, at about 15 % more wall time (fresh 28k runs of seeds 0-9: 164-189 s a seed, two at a time);
+# 32k rescued no more seeds.
 QUICK_STEPS = 28_000
 
 # The README's first command (``equirotor train --demo``): a short mod-emlp TD3 run with QUICK,
