@@ -230,8 +230,9 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true",
                    help="the quick recipe (equirotor.algos.config.QUICK, docs/design.md): TD3 target rate 0.05, "
                    "32 vehicles with 2.5 s training episodes starting with random leaky integrals, batch 128, "
-                   "invariant critics behind emlp actors, twice the paper's learning rates on one 36k cosine cycle, "
-                   "actors anchored to command hover at the hover equilibrium; "
+                   "invariant critics behind emlp actors, layer-normalised critics, twice the paper's actor rate and "
+                   "four times its critic rate on one 36k cosine cycle, actors anchored to command hover at the hover "
+                   "equilibrium; "
                    "the recipe's budget (equirotor.algos.config.QUICK_STEPS) unless --steps is given")
     p.add_argument("--demo", action="store_true",
                    help="the README's first command: a 16k-step mod-emlp TD3 run with --quick (seed 3), then --fly "

@@ -464,10 +464,11 @@ def build_twin_q_critics(problem: "ProblemSpec", config, centralised: bool, stac
     if centralised and (len(problem.agents) == 1 or stack):
         K = len(problem.agents)
         net = build_critic(fw, fam, agent=None if fw == "mod" else "mono", kind="q", centralised=True,
-                           ensemble=2 * K, hidden=config.critic_hidden)
+                           ensemble=2 * K, hidden=config.critic_hidden, norm=config.critic_norm)
         return [(net, [(a, (2 * i, 2 * i + 1)) for i, a in enumerate(problem.agents)])]
     return [
-        (build_critic(fw, fam, agent=a, kind="q", centralised=centralised, ensemble=2, hidden=config.critic_hidden),
+        (build_critic(fw, fam, agent=a, kind="q", centralised=centralised, ensemble=2, hidden=config.critic_hidden,
+                      norm=config.critic_norm),
          [(a, (0, 1))])
         for a in problem.agents
     ]

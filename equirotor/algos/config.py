@@ -16,7 +16,7 @@ from typing import Any, Optional
 
 from ..envs.config import EnvConfig, dataclass_of
 from ..envs.layout import AGENTS, FRAMEWORKS
-from ..nets import FAMILIES
+from ..nets import FAMILIES, NORMS
 
 __all__ = [
     "ConfigError", "TD3Config", "SACConfig", "PPOConfig", "TrainConfig", "PRESETS", "DEMO", "QUICK", "QUICK_EMLP", "QUICK_STEPS",
@@ -160,6 +160,9 @@ class TrainConfig:
             writes every field.
         actor_hidden / critic_hidden: hidden sizes for every actor / critic (None = paper sizes:
             critics 2x62, mono actor 2x24, trans 2x16, yaw 2x4).
+        critic_norm: None (the paper's critics) or "layer": layer normalisation before each hidden
+            activation of every critic (mlp and inv critics only; it acts on invariant features, so
+            an inv critic stays exactly invariant).
     Run length and collection:
         seed; total_steps: env steps (vehicle-steps) to train; num_envs: vehicles per env.step.
         updates_per_step: off-policy gradient steps per env step (fractional allowed: 0.1 = one
@@ -204,6 +207,7 @@ class TrainConfig:
     env: EnvConfig = field(default_factory=EnvConfig)
     actor_hidden: Optional[tuple] = None
     critic_hidden: Optional[tuple] = None
+    critic_norm: Optional[str] = None
     seed: int = 0
     total_steps: int = 300_000
     num_envs: int = 8
@@ -267,6 +271,9 @@ class TrainConfig:
         _need(self.net in FAMILIES, "net", f"one of {FAMILIES}", self.net)
         _need(self.critic_net is None or self.critic_net in FAMILIES, "critic_net", f"None or one of {FAMILIES}",
               self.critic_net)
+        _need(self.critic_norm in NORMS, "critic_norm", f"one of {NORMS}", self.critic_norm)
+        _need(self.critic_norm is None or self.critic_family in ("mlp", "inv"), "critic_norm",
+              "None for emlp critics (set critic_net to mlp or inv, or critic_norm=none)", self.critic_norm)
         _need(isinstance(self.ctde, bool), "ctde", "a bool", self.ctde)
         _need(isinstance(self.actor_anchor, bool), "actor_anchor", "a bool", self.actor_anchor)
         _need(isinstance(self.trajectory, str) and self.trajectory, "trajectory", "a trajectory name", self.trajectory)
@@ -367,7 +374,8 @@ _SUB = {"td3": TD3Config, "sac": SACConfig, "ppo": PPOConfig}
 #   that held position for 5 s drifted off and crashed after 10-20 s. With these draws, over ten seeds,
 #   benchmark >= 0.9 went from 3 to 6 and flights without a crash from 7 to 9 (docs/design.md,
 #   "The quick recipe").
-# * actor_lr = 6e-4, critic_lr = 4e-4 (twice definitions §7's) on one cosine cycle of 36k env steps
+# * actor_lr = 6e-4, critic_lr = 4e-4 (twice definitions §7's; the critic's is doubled again below) on one
+#   cosine cycle of 36k env steps
 #   (lr_restarts = 1, lr_restart_period = 36000): the rates start at twice the paper's and have fallen
 #   to its values by ~18k, to half of them by 24k and to a quarter by the end of a 28k run (QUICK_STEPS). The paper's
 #   schedule over its 300k horizon (schedule_steps) holds the rates near their maximum for a whole
@@ -379,9 +387,16 @@ _SUB = {"td3": TD3Config, "sac": SACConfig, "ppo": PPOConfig}
 #   than m g at zero error and hovered 2-10 cm above the goal (the position loop's 20-30 N/m against
 #   the bias); no reward or episode lever removed it. Anchored, every seed hovers on the goal
 #   (docs/design.md, "The quick recipe").
+# * critic_norm = layer and critic_lr = 8e-4 (four times definitions §7's, on the same cosine):
+#   layer-normalised critics. With them the kept policies' loops are better damped (figure-eight +ff
+#   e_Omega 15.6-17.2 deg/s over seeds 0-9, where seed 9 flew 24.5 without them) and fewer curves fall
+#   after their peak; at the recipe's critic rate they learn later (seeds 8 and 9 short of 0.9 by 36k),
+#   and twice that rate gives the speed back. Over seeds 0-9: every target met by 10 of 10 (before:
+#   9), at about 11 % more compute per env step (docs/design.md, "Layer-normalised critics").
 QUICK = ("td3.tau=0.05", "num_envs=32", "env.max_steps_train=500", "batch_size=128",
          "env.init_train.eIx=2.0", "env.init_train.eIb1=1.0",
-         "actor_lr=6e-4", "critic_lr=4e-4", "lr_restarts=1", "lr_restart_period=36000", "actor_anchor=true")
+         "actor_lr=6e-4", "critic_lr=8e-4", "lr_restarts=1", "lr_restart_period=36000", "actor_anchor=true",
+         "critic_norm=layer")
 
 # added to QUICK when the actors are emlp: the critics become the invariant-feature family (mlp and inv
 # presets keep their own critics, so the frameworks differ only where the paper's do)

@@ -139,7 +139,8 @@ class PPO(Algorithm):
         """{agent: V critic}: of the joint observation when centralised, of o_i otherwise."""
 
         return {a: build_critic(problem.framework, config.critic_family, agent=a, kind="v", centralised=centralised,
-                                ensemble=None, hidden=config.critic_hidden) for a in problem.agents}
+                                ensemble=None, hidden=config.critic_hidden, norm=config.critic_norm)
+                for a in problem.agents}
 
     def _alloc_rollout(self) -> None:
         T, N, dev = self.T, self.num_envs, self.device

@@ -23,7 +23,7 @@ from .io import (
     count_parameters, extract_member, from_checkpoint, load_network, member_state_dict, save_network,
     stack_members, to_checkpoint,
 )
-from .linear import ACTIVATIONS, EnsembleLinear
+from .linear import ACTIVATIONS, NORMS, EnsembleLayerNorm, EnsembleLinear
 from .mlp import MLP
 from .squash import Squash
 
@@ -34,5 +34,5 @@ __all__ = [
     "InvariantTrunk", "make_invariant_trunk", "SO2Features",
     "count_parameters", "extract_member", "from_checkpoint", "load_network", "member_state_dict", "save_network",
     "stack_members", "to_checkpoint",
-    "ACTIVATIONS", "EnsembleLinear", "MLP", "Squash", "EMLP", "cached_weights", "keep_cached_weights",
+    "ACTIVATIONS", "NORMS", "EnsembleLayerNorm", "EnsembleLinear", "MLP", "Squash", "EMLP", "cached_weights", "keep_cached_weights",
 ]

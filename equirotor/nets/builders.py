@@ -35,7 +35,7 @@ from ..envs.layout import Layout, act_layout, obs_layout
 from ..symmetry.frameworks import FRAMEWORKS, actor_group, check_framework_agent, critic_group, critic_layouts
 from .heads import VALUE_LAYOUT, Actor, Critic, StochasticActor, std_layout
 from .invariant import make_invariant_trunk
-from .linear import ACTIVATIONS, DTYPES, check_dtype, check_ensemble
+from .linear import ACTIVATIONS, DTYPES, check_dtype, check_ensemble, check_norm
 from .mlp import MLP, check_hidden
 
 __all__ = ["FAMILIES", "DEFAULT_HIDDEN", "CRITIC_KINDS", "build_trunk", "build_actor", "build_stochastic_actor",
@@ -57,18 +57,23 @@ def _dtype_name(dtype: torch.dtype) -> str:
 
 def build_trunk(family: str, in_layout: Layout, out_layout: Layout, group: str, hidden: Sequence[int],
                 ensemble: int | None = None, dtype: torch.dtype = torch.float32, activation: str = "tanh",
-                out_gain: float = 1.0) -> nn.Module:
+                out_gain: float = 1.0, norm: str | None = None) -> nn.Module:
     """Raw trunk (B, in) -> (B, out) of ``family``, equivariant for ``group`` (mlp ignores the group).
 
-    ``activation`` and ``out_gain`` apply to mlp and inv; emlp uses its own nonlinearity and init.
+    ``activation``, ``out_gain`` and ``norm`` (None | "layer") apply to mlp and inv; emlp uses its own
+    nonlinearity and init and has no normalisation (a ValueError if ``norm`` is set).
     """
     _check_family(family)
     hidden = check_hidden(hidden)
+    norm = check_norm(norm)
     if family == "mlp":
-        return MLP(in_layout.dim, out_layout.dim, hidden, activation, ensemble, out_gain=out_gain, dtype=dtype)
+        return MLP(in_layout.dim, out_layout.dim, hidden, activation, ensemble, out_gain=out_gain, dtype=dtype,
+                   norm=norm)
     if family == "inv":
         return make_invariant_trunk(in_layout, out_layout, group, hidden, activation, ensemble,
-                                    out_gain=out_gain, dtype=dtype)
+                                    out_gain=out_gain, dtype=dtype, norm=norm)
+    if norm is not None:
+        raise ValueError(f"norm {norm!r} is offered for the mlp and inv families, not emlp")
     from .emlp import EMLP  # imported lazily: the basis machinery is only needed by this family
 
     return EMLP(in_layout, out_layout, group, list(hidden), ensemble=ensemble, dtype=dtype)
@@ -139,7 +144,7 @@ def build_stochastic_actor(framework: str, agent: str, family: str, hidden: Sequ
 
 def build_critic(framework: str, family: str, agent: str | None = None, kind: str = "q", centralised: bool = True,
                  ensemble: int | None = 2, hidden: Sequence[int] | None = None, dtype: torch.dtype = torch.float32,
-                 activation: str = "tanh", out_gain: float = 1.0) -> Critic:
+                 activation: str = "tanh", out_gain: float = 1.0, norm: str | None = None) -> Critic:
     """Q (kind="q", takes (obs, act)) or V (kind="v", takes obs) critic -> (B,) / (E, B).
 
     framework "mono": sees (mono_obs, mono_act), SO(2)-invariant (agent None or "mono"; centralised is moot).
@@ -147,6 +152,7 @@ def build_critic(framework: str, family: str, agent: str | None = None, kind: st
     it names whose reward the critic learns and does not change the network). centralised=False: agent's
     own obs / act only (agent required).
     ensemble defaults to 2 (twin critics); pass None for a single network.
+    norm: None, or "layer" (layer-normalised hidden layers; mlp and inv families).
     """
     if framework not in FRAMEWORKS:
         raise ValueError(f"unknown framework {framework!r}; choose one of {FRAMEWORKS}")
@@ -157,12 +163,15 @@ def build_critic(framework: str, family: str, agent: str | None = None, kind: st
     o, a = critic_layouts(framework, agent, centralised)
     a = a if kind == "q" else None
     in_layout = o if a is None else o.concat(a)
-    trunk = build_trunk(family, in_layout, VALUE_LAYOUT, group, hidden, ensemble, dtype, activation, out_gain)
+    trunk = build_trunk(family, in_layout, VALUE_LAYOUT, group, hidden, ensemble, dtype, activation, out_gain,
+                        norm)
     net = Critic(trunk, o, a, group, ensemble)
     net.family = family
     net.build_spec = dict(builder="critic", framework=framework, family=family, agent=agent, kind=kind,
                           centralised=bool(centralised), ensemble=ensemble, hidden=list(hidden),
                           dtype=_dtype_name(dtype), activation=activation, out_gain=out_gain)
+    if norm is not None:  # absent, not None, without it: older sidecars read the same
+        net.build_spec["norm"] = norm
     return net
 
 

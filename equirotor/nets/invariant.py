@@ -42,7 +42,7 @@ from torch import nn
 from ..envs.layout import Layout
 from ..symmetry.groups import check_group, has_so2, has_z2
 from .features import SO2Features
-from .linear import check_ensemble, check_input
+from .linear import EnsembleLinear, check_ensemble, check_input
 from .mlp import MLP
 
 __all__ = ["InvariantTrunk", "make_invariant_trunk"]
@@ -58,7 +58,7 @@ class InvariantTrunk(nn.Module):
 
     def __init__(self, in_layout: Layout, out_layout: Layout, group: str, hidden: Sequence[int],
                  activation: str = "tanh", ensemble: int | None = None, init: str = "orthogonal",
-                 out_gain: float = 1.0, dtype: torch.dtype = torch.float32):
+                 out_gain: float = 1.0, dtype: torch.dtype = torch.float32, norm: str | None = None):
         super().__init__()
         check_group(group)
         self.in_layout, self.out_layout, self.group = in_layout, out_layout, group
@@ -93,7 +93,7 @@ class InvariantTrunk(nn.Module):
         out_sign = np.asarray(out_sign + [1.0] * (n_out - n_s))
 
         self.mlp = MLP(self.features.num_features, n_out, hidden, activation, ensemble, init=init,
-                       out_gain=out_gain, out_bias=not self.z2, dtype=dtype)
+                       out_gain=out_gain, out_bias=not self.z2, dtype=dtype, norm=norm)
         self.bias = None
         if self.z2:
             _nonzero_hidden_biases(self.mlp)
@@ -151,7 +151,7 @@ class InvariantTrunk(nn.Module):
 @torch.no_grad()
 def _nonzero_hidden_biases(mlp: MLP) -> None:
     for lin in list(mlp.layers)[:-1]:
-        if getattr(lin, "bias", None) is not None:
+        if isinstance(lin, EnsembleLinear) and lin.bias is not None:
             bound = 1.0 / math.sqrt(lin.in_features)
             lin.bias.uniform_(-bound, bound)
 
@@ -169,6 +169,8 @@ def _merge_pieces(pieces):
 
 def make_invariant_trunk(in_layout: Layout, out_layout: Layout, group: str, hidden: Sequence[int],
                          activation: str = "tanh", ensemble: int | None = None, init: str = "orthogonal",
-                         out_gain: float = 1.0, dtype: torch.dtype = torch.float32) -> InvariantTrunk:
-    """Equivariant raw trunk of the "inv" family for ``group`` (rho(in_layout) -> rho(out_layout))."""
-    return InvariantTrunk(in_layout, out_layout, group, hidden, activation, ensemble, init, out_gain, dtype)
+                         out_gain: float = 1.0, dtype: torch.dtype = torch.float32,
+                         norm: str | None = None) -> InvariantTrunk:
+    """Equivariant raw trunk of the "inv" family for ``group`` (rho(in_layout) -> rho(out_layout)).
+    ``norm`` acts inside the MLP on invariant features, so it keeps the trunk exactly equivariant."""
+    return InvariantTrunk(in_layout, out_layout, group, hidden, activation, ensemble, init, out_gain, dtype, norm)

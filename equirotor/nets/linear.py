@@ -20,12 +20,14 @@ import math
 import torch
 from torch import nn
 
-__all__ = ["EnsembleLinear", "ACTIVATIONS", "INITS", "DTYPES", "make_activation", "activation_gain", "check_input",
+__all__ = ["EnsembleLinear", "EnsembleLayerNorm", "NORMS", "check_norm", "ACTIVATIONS", "INITS", "DTYPES",
+           "make_activation", "activation_gain", "check_input",
            "check_ensemble", "check_dtype"]
 
 ACTIVATIONS = ("tanh", "relu", "elu", "silu", "gelu")
 INITS = ("orthogonal", "default")
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
+NORMS = (None, "layer")
 
 
 def make_activation(name: str) -> nn.Module:
@@ -62,6 +64,13 @@ def check_dtype(dtype) -> torch.dtype:
     if dtype not in DTYPES.values():
         raise ValueError(f"dtype must be torch.float32 or torch.float64, got {dtype!r}")
     return dtype
+
+
+def check_norm(norm) -> str | None:
+    """``norm`` if it is one of :data:`NORMS` (None: no normalisation; "layer": layer normalisation)."""
+    if norm not in NORMS:
+        raise ValueError(f"unknown norm {norm!r}; choose one of {NORMS}")
+    return norm
 
 
 def check_input(x: torch.Tensor, dim: int, ensemble: int | None, name: str = "input") -> None:
@@ -134,3 +143,27 @@ class EnsembleLinear(nn.Module):
     def extra_repr(self) -> str:
         return (f"in={self.in_features}, out={self.out_features}, ensemble={self.ensemble}, "
                 f"bias={self.bias is not None}, init={self.init}, gain={self.gain:.3g}")
+
+
+class EnsembleLayerNorm(nn.Module):
+    """Layer normalisation over the last axis, y = (x - mean) / sqrt(var + eps) * weight + bias, with
+    per-member affine parameters ``weight`` / ``bias`` of shape (d,) (ensemble=None) or (E, d); they
+    start at 1 and 0. Input (B, d) or (E, B, d) -> same shape.
+    """
+
+    def __init__(self, dim: int, ensemble: int | None = None, eps: float = 1e-5, dtype: torch.dtype = torch.float32):
+        super().__init__()
+        self.dim, self.eps = int(dim), float(eps)
+        self.ensemble = check_ensemble(ensemble)
+        lead = () if ensemble is None else (ensemble,)
+        self.weight = nn.Parameter(torch.ones(lead + (self.dim,), dtype=dtype))
+        self.bias = nn.Parameter(torch.zeros(lead + (self.dim,), dtype=dtype))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = torch.nn.functional.layer_norm(x, (self.dim,), eps=self.eps)
+        if self.ensemble is None:
+            return y * self.weight + self.bias
+        return torch.addcmul(self.bias.unsqueeze(-2), y, self.weight.unsqueeze(-2))
+
+    def extra_repr(self) -> str:
+        return f"dim={self.dim}, ensemble={self.ensemble}, eps={self.eps:g}"

@@ -462,3 +462,39 @@ def test_actors_trace_with_a_dynamic_batch(family):
             # AMD EPYC): compare to float32 rounding after a few layers, not bit for bit.
             tol = 16 * torch.finfo(torch.float32).eps
             torch.testing.assert_close(traced(o), net(o), rtol=tol, atol=tol)
+
+
+def test_layer_norm_critic_normalises_hidden_layers_per_member_and_round_trips_its_spec():
+    import torch as _t
+    from equirotor.nets import EnsembleLayerNorm, build_critic, build_from_spec
+
+    net = build_critic("mod", "inv", ensemble=4, norm="layer")
+    norms = [m for m in net.modules() if isinstance(m, EnsembleLayerNorm)]
+    assert len(norms) == 2 and all(m.weight.shape == (4, 62) for m in norms)
+    assert net.build_spec["norm"] == "layer"
+    assert "norm" not in build_critic("mod", "inv", ensemble=4).build_spec
+    again = build_from_spec(net.build_spec)
+    assert [type(m).__name__ for m in again.modules()] == [type(m).__name__ for m in net.modules()]
+    # each member normalises its own rows: zero mean, unit variance before the affine part
+    x = _t.randn(4, 16, 62)
+    y = norms[0](x)
+    _t.testing.assert_close(y.mean(-1), _t.zeros(4, 16), atol=1e-5, rtol=0)
+    _t.testing.assert_close(y.var(-1, unbiased=False), _t.ones(4, 16), atol=1e-3, rtol=0)
+    with _t.no_grad():
+        norms[0].weight[1].fill_(2.0)
+    assert _t.allclose(norms[0](x)[1], 2 * y[1], atol=1e-5) and _t.allclose(norms[0](x)[0], y[0])
+
+
+def test_unknown_or_unsupported_critic_norm_is_rejected():
+    from equirotor.algos.config import make_config
+    from equirotor.nets import build_critic
+
+    with pytest.raises(ValueError, match="norm"):
+        build_critic("mod", "inv", norm="batch")
+    with pytest.raises(ValueError, match="emlp"):
+        build_critic("mod", "emlp", norm="layer")
+    with pytest.raises(ValueError, match="critic_norm"):
+        make_config("mod-emlp", ["critic_norm=batch"], quick=True)
+    with pytest.raises(ValueError, match="critic_norm"):
+        make_config("mod-emlp", ["critic_norm=layer"])  # emlp critics without --quick
+    assert make_config("mod-emlp", ["critic_norm=layer"], quick=True).critic_norm == "layer"

@@ -177,3 +177,23 @@ def test_plain_mlp_actor_is_not_equivariant(case, kind, rng):
 def test_plain_mlp_critic_is_not_invariant(case, kind, rng):
     net = make(f"critic-{kind}", case, "mlp", torch.float64, ensemble=2)
     assert critic_error(net, critic_group(*case), rng, torch.float64) > 1e-3
+
+
+@pytest.mark.parametrize("dtype", DTYPES, ids=str)
+@pytest.mark.parametrize("kind", ["q", "v"])
+@pytest.mark.parametrize("case", CRITICS, ids=_cid)
+def test_layer_normalised_inv_critic_is_invariant(case, kind, dtype, rng):
+    """critic_norm="layer" acts on invariant features, so the critic stays exactly invariant (its
+    affine parameters are perturbed by make() like every other parameter)."""
+    fw, agent, cen = case
+    torch.manual_seed(0)
+    net = build_critic(fw, "inv", agent, kind, cen, ensemble=2, dtype=dtype, norm="layer")
+    g = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        for p in net.parameters():
+            p.add_(0.3 * torch.randn(p.shape, generator=g, dtype=p.dtype))
+    assert any("EnsembleLayerNorm" in type(m).__name__ for m in net.modules())
+    err = critic_error(net, critic_group(*case), rng, dtype)
+    assert err < TOL[dtype], f"layer-normalised inv {kind} critic {case}: {err:.2e}"
+    plain = build_critic(fw, "mlp", agent, kind, cen, ensemble=2, dtype=torch.float64, norm="layer")
+    assert critic_error(plain, critic_group(*case), rng, torch.float64) > 1e-3
