@@ -407,15 +407,17 @@ QUICK_EMLP = ("critic_net=inv",)
 # evaluations, and the kept policy (the benchmark peak) can only move to a later, higher one. Over the
 # thirty seeds of docs/design.md this lifted benchmark >= 0.9 from 25 to 27 and every target from 24
 # to 25, at about 15 % more wall time (fresh 28k runs of seeds 0-9: 164-189 s a seed, two at a time);
-# 32k rescued no more seeds.
+# 32k rescued no more seeds. With the layer-normalised critics of QUICK a 28k run takes 217-281 s a seed
+# here (thirty seeds, two at a time), and every seed meets every target of issue 9 within it.
 QUICK_STEPS = 28_000
 
 # The README's first command (``equirotor train --demo``): a short mod-emlp TD3 run with QUICK,
 # then the figure-eight flight test beside the geometric controller. It stops at 16k env steps, four
 # sevenths of the recipe's budget, so that install, training and flights fit in five minutes on a fresh
 # 2-core machine; the recipe's schedules do not depend on where a run stops, so this is the first 16k
-# of the seed's 28k run. Seed 3 reaches 0.921 at 16k in the ten-seed table of docs/design.md, the
-# highest of the ten by 16k (seeds 1 and 6: 0.911 and 0.909; its 24k best is 0.930, its 28k best 0.933).
+# of the seed's 28k run. Seed 3 reaches 0.909 at 16k in the ten-seed table of docs/design.md, the second
+# highest of the ten by 16k (seed 1: 0.921), and its 28k best is 0.911; on a fresh clone the demo took 265 s
+# in all and flew the figure-eight at 2.1 cm +ff (README). Seed 3 stays for continuity with the tables.
 # ``--demo --seed S`` trains another seed, ``--steps N`` another budget.
 DEMO = {"preset": "mod-emlp", "algo": "td3", "total_steps": 16_000, "seed": 3}
 
