@@ -16,7 +16,7 @@ from typing import Any, Optional
 
 from ..envs.config import EnvConfig, dataclass_of
 from ..envs.layout import AGENTS, FRAMEWORKS
-from ..nets import FAMILIES, NORMS
+from ..nets import FAMILIES, NORM_FAMILIES, NORMS
 
 __all__ = [
     "ConfigError", "TD3Config", "SACConfig", "PPOConfig", "TrainConfig", "PRESETS", "DEMO", "QUICK", "QUICK_EMLP", "QUICK_STEPS",
@@ -272,8 +272,9 @@ class TrainConfig:
         _need(self.critic_net is None or self.critic_net in FAMILIES, "critic_net", f"None or one of {FAMILIES}",
               self.critic_net)
         _need(self.critic_norm in NORMS, "critic_norm", f"one of {NORMS}", self.critic_norm)
-        _need(self.critic_norm is None or self.critic_family in ("mlp", "inv"), "critic_norm",
-              "None for emlp critics (set critic_net to mlp or inv, or critic_norm=none)", self.critic_norm)
+        _need(self.critic_norm is None or self.critic_family in NORM_FAMILIES, "critic_norm",
+              f"None for {self.critic_family} critics (set critic_net to one of {NORM_FAMILIES}, or critic_norm=none)",
+              self.critic_norm)
         _need(isinstance(self.ctde, bool), "ctde", "a bool", self.ctde)
         _need(isinstance(self.actor_anchor, bool), "actor_anchor", "a bool", self.actor_anchor)
         _need(isinstance(self.trajectory, str) and self.trajectory, "trajectory", "a trajectory name", self.trajectory)

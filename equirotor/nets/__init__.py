@@ -12,7 +12,7 @@ Modules:
     io         parameter counts, checkpoints, ensemble-member extraction / stacking
 """
 from .builders import (
-    CRITIC_KINDS, DEFAULT_HIDDEN, FAMILIES, build_actor, build_critic, build_from_spec, build_stochastic_actor,
+    CRITIC_KINDS, DEFAULT_HIDDEN, FAMILIES, NORM_FAMILIES, build_actor, build_critic, build_from_spec, build_stochastic_actor,
     build_trunk,
 )
 from .emlp import EMLP, cached_weights, keep_cached_weights
@@ -28,7 +28,7 @@ from .mlp import MLP
 from .squash import Squash
 
 __all__ = [
-    "CRITIC_KINDS", "DEFAULT_HIDDEN", "FAMILIES", "build_actor", "build_critic", "build_from_spec",
+    "CRITIC_KINDS", "DEFAULT_HIDDEN", "FAMILIES", "NORM_FAMILIES", "build_actor", "build_critic", "build_from_spec",
     "build_stochastic_actor", "build_trunk",
     "VALUE_LAYOUT", "Actor", "Critic", "StochasticActor", "std_layout",
     "InvariantTrunk", "make_invariant_trunk", "SO2Features",

@@ -38,10 +38,11 @@ from .invariant import make_invariant_trunk
 from .linear import ACTIVATIONS, DTYPES, check_dtype, check_ensemble, check_norm
 from .mlp import MLP, check_hidden
 
-__all__ = ["FAMILIES", "DEFAULT_HIDDEN", "CRITIC_KINDS", "build_trunk", "build_actor", "build_stochastic_actor",
+__all__ = ["FAMILIES", "NORM_FAMILIES", "DEFAULT_HIDDEN", "CRITIC_KINDS", "build_trunk", "build_actor", "build_stochastic_actor",
            "build_critic", "build_from_spec"]
 
 FAMILIES = ("mlp", "emlp", "inv")
+NORM_FAMILIES = ("mlp", "inv")  # the families whose hidden layers can be layer-normalised (``norm``)
 CRITIC_KINDS = ("q", "v")
 DEFAULT_HIDDEN = {"critic": (62, 62), "mono": (24, 24), "trans": (16, 16), "yaw": (4, 4)}
 
@@ -73,7 +74,7 @@ def build_trunk(family: str, in_layout: Layout, out_layout: Layout, group: str, 
         return make_invariant_trunk(in_layout, out_layout, group, hidden, activation, ensemble,
                                     out_gain=out_gain, dtype=dtype, norm=norm)
     if norm is not None:
-        raise ValueError(f"norm {norm!r} is offered for the mlp and inv families, not emlp")
+        raise ValueError(f"norm {norm!r} is offered for the families {NORM_FAMILIES}, not {family}")
     from .emlp import EMLP  # imported lazily: the basis machinery is only needed by this family
 
     return EMLP(in_layout, out_layout, group, list(hidden), ensemble=ensemble, dtype=dtype)
