@@ -35,8 +35,13 @@ LAZY_THIRD_PARTY = {"ray", "onnx", "onnxruntime", "matplotlib", "mpl_toolkits", 
                     "torch", "scipy", "gymnasium", "pettingzoo"}
 #: package modules that only wrap a heavy dependency (gymnasium spaces, pettingzoo) and may load lazily
 LAZY_FRONT_ENDS = {"equirotor.envs.gym_env", "equirotor.envs.pz_env"}
-#: modules whose lazy imports may be of anything (the CLI loads each command's layer on use)
+#: modules whose lazy imports may be of anything (the CLI loads each command's layer on use): the CLI
+#: package and every subcommand module in it
 LAZY_ANYTHING = {"equirotor.cli"}
+
+
+def _lazy_anything(module: str) -> bool:
+    return module in LAZY_ANYTHING or any(module.startswith(m + ".") for m in LAZY_ANYTHING)
 #: lazy imports of package modules that are no cycle and are kept on purpose: the EMLP basis solver (SVD
 #: of the generator constraints, scipy) loads only when an emlp network is built
 LAZY_PENDING = {
@@ -156,7 +161,7 @@ def _reaches(graph: dict, start: str, goal: str) -> bool:
 def test_no_lazy_import_hides_a_cycle():
     graph = _module_level_graph()
     hidden = [str(i) for i in IMPORTS
-              if i.internal and i.lazy and i.src != "equirotor.cli" and _reaches(graph, i.target, i.src)]
+              if i.internal and i.lazy and not _lazy_anything(i.src) and _reaches(graph, i.target, i.src)]
     assert not hidden, ("lazy imports whose module imports the importer back (a cycle that only the "
                         "function-level import keeps from failing):\n" + "\n".join(hidden))
 
@@ -164,7 +169,7 @@ def test_no_lazy_import_hides_a_cycle():
 def test_lazy_imports_only_for_optional_dependencies_and_the_cli():
     bad = []
     for i in IMPORTS:
-        if not i.lazy or i.src in LAZY_ANYTHING:
+        if not i.lazy or _lazy_anything(i.src):
             continue
         if i.internal:
             ok = i.target in LAZY_FRONT_ENDS or (i.src, i.target) in LAZY_PENDING

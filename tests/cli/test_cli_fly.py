@@ -187,7 +187,7 @@ def test_demo_suite_shows_both_modes_and_their_crashes(tmp_path, capsys, monkeyp
     """The demo's summary flies the named tests by the network alone and +ff, one column each, and
     counts the crashes of each (a zero-thrust stand-in crashes alone; the geometric controller stands
     in for +ff)."""
-    from equirotor import cli
+    from equirotor.cli import train as cli
     from equirotor.evaluation import policy as P
 
     class Falling:

@@ -250,5 +250,5 @@ def test_nothing_below_the_cli_imports_the_sweep_package():
     pkg = Path(__file__).resolve().parents[2] / "equirotor"
     pattern = re.compile(r"(from\s+(\.+|equirotor\.)sweep\b|import\s+equirotor\.sweep\b|from\s+\.\.?\s+import\s+sweep\b)")
     offenders = [str(p.relative_to(pkg)) for p in pkg.rglob("*.py")
-                 if p.parts[-2] != "sweep" and p.name != "cli.py" and pattern.search(p.read_text())]
+                 if p.parts[-2] not in ("sweep", "cli") and pattern.search(p.read_text())]
     assert offenders == []
