@@ -35,7 +35,7 @@ from ..tasks import get_trajectory
 from ..tasks.trajectories import PARAMETERS
 from .flight import fly
 from .flightlog import FlightLog, _atomic_write
-from .metrics import METRIC_COLUMNS, METRIC_KEYS, PAPER_SIM_ROWS, crashed_text, flight_metrics
+from .metrics import METRIC_COLUMNS, METRIC_CONVENTIONS, METRIC_KEYS, PAPER_SIM_ROWS, crashed_text, flight_metrics, metric_keys
 from .policy import PolicyController
 from .runs import RunGroup, RunInfo, find_runs, group_runs
 
@@ -48,7 +48,8 @@ BASELINE_LABEL = "Geometric"
 DEFAULT_EVAL_DIR = Path("runs") / "eval"
 
 METRIC_UNITS = {"ex_rmse_cm": "cm", "ev_rmse_cms": "cm/s", "eW_rmse_degs": "deg/s", "eb1_rmse_deg": "deg",
-                "f_mean_N": "N", "M3_absmax_Nm": "N m"}
+                "f_mean_N": "N", "M3_absmax_Nm": "N m", "ex_axis_rmse_cm": "cm", "ev_axis_rmse_cms": "cm/s",
+                "eW_axis_rmse_degs": "deg/s", "f_rms_N": "N"}
 
 
 @dataclass
@@ -238,6 +239,10 @@ class Evaluation:
     rows: list
     trajectory_params: dict = field(default_factory=dict)
     feedforward: bool = False
+    metric: str = "paper"
+
+    def __post_init__(self) -> None:
+        metric_keys(self.metric)  # a clear error for an unknown convention
 
     @property
     def baseline(self) -> TableRow:
@@ -249,24 +254,29 @@ class Evaluation:
     def with_paper_rows(self) -> list:
         """The rows followed by the paper's simulation rows (definitions §8; figure-eight numbers)."""
         nan = {k: math.nan for k in METRIC_KEYS}
-        paper = [TableRow(label=k, kind="paper", mean=dict(v), std=dict(nan), n=1) for k, v in PAPER_SIM_ROWS.items()]
+        paper = [TableRow(label=k, kind="paper", mean={**nan, **v}, std=dict(nan), n=1) for k, v in PAPER_SIM_ROWS.items()]
         return list(self.rows) + paper
 
     def title(self) -> str:
-        params = "".join(f", {k} = {v:g}" for k, v in _non_default(self.trajectory, self.trajectory_params).items())
+        params = "".join(f", {k} = {v}" if isinstance(v, str) else f", {k} = {v:g}"
+                         for k, v in _non_default(self.trajectory, self.trajectory_params).items())
         return (f"Flight test '{self.trajectory}'{params}: {self.duration:.2f} s at 200 Hz, nominal vehicle, "
                 f"motor saturation {'on' if self.saturate else 'off'}"
                 + (", policies with the reference feed-forward (+ff)" if self.feedforward else ""))
 
     def table(self, style: str = "plain", paper: bool = False) -> str:
-        return format_evaluation_table(self.with_paper_rows() if paper else self.rows, style=style)
+        """The rows (and the paper's, with ``paper``) in this evaluation's convention (``metric``); the
+        paper's rows exist only in the paper's convention, so ``paper`` needs ``metric="paper"``."""
+        if paper and self.metric != "paper":
+            raise ValueError("the paper's rows are in the paper's convention: use metric='paper' to print them")
+        return format_evaluation_table(self.with_paper_rows() if paper else self.rows, style=style, metric=self.metric)
 
     def notes(self, paper: bool = False, legend: bool = True) -> list[str]:
         """What the table's reader needs: (with ``legend``) what the cells and "crashed" mean, then the
         crashes and divergences of each row, the groups' notes and (``paper``) where the paper rows come from."""
         legend_notes = [
             "mean ± sample standard deviation (ddof = 1) over the seeds of a configuration "
-            "(one seed: no ±); e_x, e_v, e_W, e_b1: RMSE over the flight",
+            "(one seed: no ±); " + METRIC_CONVENTIONS[self.metric] + " (docs/definitions.md §8); e_b1: RMSE over the flight",
             "crashed: flights that left the training envelope (|e_x| 1 m, |e_v| 4 m/s or |e_W| 2 pi rad/s in "
             "any component) or tilted past 90 deg (docs/design.md); every mean is over the flights that "
             "did not crash (– when all crashed)"]
@@ -313,7 +323,8 @@ class Evaluation:
         return {
             "trajectory": self.trajectory, "trajectory_params": dict(self.trajectory_params),
             "duration_s": self.duration, "saturate": self.saturate, "feedforward": self.feedforward,
-            "metric_keys": list(METRIC_KEYS), "units": dict(METRIC_UNITS),
+            "metric_keys": list(METRIC_KEYS), "units": dict(METRIC_UNITS), "metric": self.metric,
+            "table_keys": list(metric_keys(self.metric)),
             "rows": {r.label: clean(r.mean) for r in rows},
             "std": {r.label: clean(r.std) for r in rows},
             "crashed": {r.label: {"n_crashed": r.n_crashed, "n_flights": r.n_flights, "text": r.crashed_text()}
@@ -358,7 +369,12 @@ class Evaluation:
 def _non_default(trajectory: str, params: dict) -> dict:
     """The parameters that differ from the trajectory's defaults (what a title needs to say)."""
     defaults = {p.name: p.default for p in PARAMETERS.get(trajectory, ())}
-    return {k: v for k, v in params.items() if k not in defaults or abs(v - defaults[k]) > 1e-12 * max(1.0, abs(v))}
+
+    def same(k, v):
+        d = defaults[k]
+        return v == d if isinstance(v, str) or isinstance(d, str) else abs(v - d) <= 1e-12 * max(1.0, abs(v))
+
+    return {k: v for k, v in params.items() if k not in defaults or not same(k, v)}
 
 
 def _cell(mean: float, std: float, fmt: str) -> str:
@@ -370,18 +386,20 @@ def _cell(mean: float, std: float, fmt: str) -> str:
     return s
 
 
-def format_evaluation_table(rows: list, style: str = "plain") -> str:
-    """Rows (:class:`TableRow`) as an aligned text ("plain") or Markdown table, cells "mean ± std"."""
+def format_evaluation_table(rows: list, style: str = "plain", metric: str = "paper") -> str:
+    """Rows (:class:`TableRow`) as an aligned text ("plain") or Markdown table, cells "mean ± std", in
+    convention ``metric`` ("paper" or "norm"; :data:`~equirotor.evaluation.metrics.METRIC_SETS`)."""
+    keys = metric_keys(metric)
     if style not in ("plain", "markdown"):
         raise ValueError(f"table style must be 'plain' or 'markdown', got {style!r}")
     if not rows:
         raise ValueError("format_evaluation_table needs at least one row")
-    header = ["controller", "crashed"] + [METRIC_COLUMNS[k][0] for k in METRIC_KEYS]
+    header = ["controller", "crashed"] + [METRIC_COLUMNS[k][0] for k in keys]
     body = []
     for r in rows:
         label = r.label + (f" [{r.n_failed} diverged]" if r.n_failed else "")
         body.append([label, r.crashed_text()]
-                    + [_cell(float(r.mean[k]), float(r.std[k]), METRIC_COLUMNS[k][1]) for k in METRIC_KEYS])
+                    + [_cell(float(r.mean[k]), float(r.std[k]), METRIC_COLUMNS[k][1]) for k in keys])
     if style == "markdown":
         header = [h.replace("|", "\\|") for h in header]
         body = [[c.replace("|", "\\|") for c in row] for row in body]
@@ -408,13 +426,13 @@ def default_out_dir(runs) -> Path:
 
 def evaluate_runs(runs=(), trajectory="figure8", duration: float | None = None, params: QuadParams | None = None,
                   saturate: bool = True, baseline: str = "geometric", batch: bool = True, progress=None,
-                  feedforward: bool = False) -> Evaluation:
+                  feedforward: bool = False, metric: str = "paper") -> Evaluation:
     """Fly the baseline and every run on ``trajectory`` and build the table rows.
 
     Args:
         runs: run directories (or folders of them, see :func:`find_runs`) or :class:`RunInfo` objects.
         trajectory: registered trajectory name (or a Trajectory object).
-        duration: flight length [s]; None: the trajectory's own (figure8: 30 s, three laps).
+        duration: flight length [s]; None: the trajectory's own (figure8: 27 s, three laps).
         params: vehicle of the simulator (default nominal, as definitions §8 evaluates).
         saturate: motor saturation (default on, definitions §2).
         baseline: registered controller flown as the baseline row (default "geometric", definitions §8).
@@ -422,7 +440,11 @@ def evaluate_runs(runs=(), trajectory="figure8", duration: float | None = None, 
         progress: optional callable(str) told what is being flown.
         feedforward: fly the policies with the reference feed-forward (definitions §9; rows
             labelled "+ff"); the baseline is flown as it is.
+        metric: the tables' convention, "paper" (default: the paper's authors' per-axis RMSEs, in
+            which the paper's rows are) or "norm" (:mod:`equirotor.evaluation.metrics`); every metric of
+            both is computed and saved either way.
     """
+    metric_keys(metric)
     traj = get_trajectory(trajectory)
     params = QuadParams() if params is None else params
     if not isinstance(params, QuadParams) or params.batch_size is not None:
@@ -449,4 +471,4 @@ def evaluate_runs(runs=(), trajectory="figure8", duration: float | None = None, 
                              n_crashed=sum(f.crashed for f in flights)))
     used = base.log.meta["duration"]
     return Evaluation(trajectory=traj.name, duration=float(used), saturate=bool(saturate), rows=rows,
-                      trajectory_params=traj.params(), feedforward=bool(feedforward))
+                      trajectory_params=traj.params(), feedforward=bool(feedforward), metric=metric)

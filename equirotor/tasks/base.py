@@ -63,8 +63,10 @@ class Trajectory:
     PARAMS: tuple = ()
 
     def params(self) -> dict:
-        """{name: value} of the shape parameters, SI units (JSON-ready; empty for none)."""
-        return {p.name: float(getattr(self, p.name)) for p in self.PARAMS}
+        """{name: value} of the shape parameters, SI units (JSON-ready; empty for none): floats, and
+        words for the parameters that choose among ``choices`` (a ramp shape)."""
+        return {p.name: getattr(self, p.name) if getattr(p, "choices", ()) else float(getattr(self, p.name))
+                for p in self.PARAMS}
 
     def reference(self, t, origin, psi0) -> Reference:  # pragma: no cover - interface
         raise NotImplementedError

@@ -5,7 +5,8 @@ Every trajectory is a batched, analytic function of time: positions relative to 
 origin (inertial frame, e3 down, so "up" is -z), with exact derivatives up to snap for x_d and up to
 the second derivative for the heading b1d = (cos psi, sin psi, 0), psi = psi0 + yaw_rate t.
 
-Smooth starts use the C^4 smoothstep of degree nine,
+``figure8`` is the curve the paper's authors fly (their generator's exponential ramp, altitude swing
+and ramped heading rate; :class:`Figure8`); the other tests start smoothly. Smooth starts use the C^4 smoothstep of degree nine,
     s(u) = 126 u^5 - 420 u^6 + 540 u^7 - 315 u^8 + 70 u^9,   u = clip(t / T_ramp, 0, 1),
 whose first four derivatives vanish at u = 0 and u = 1. A shape multiplied by s (amplitude ramp) or
 an offset scaled by s (altitude change) therefore starts from rest with zero acceleration, jerk and
@@ -34,10 +35,13 @@ circle     radius           (0, 50] m                                1 m
            yaw_rate         [-2 pi, 2 pi] rad/s                      0
 figure8    ax, ay           (0, 50] m                                1 m, 1.5 m
            period           (0, 600] s                               9 s
-           altitude         [0, 50] m                                0.6 m
-           ramp_time        (0, 600] s                               3 s
            laps             (0, 100]                                 3
+           ramp             {exp, smoothstep}                        exp
+           ramp_time        (0, 600] s                               9 s
+           altitude_profile {swing, climb}                           swing
+           altitude         [-50, 50] m                              -0.6 m (below the start)
            yaw_rate         [-2 pi, 2 pi] rad/s                      20 deg/s = 0.349 rad/s
+           clock_lead       [0, 1] s                                 0
 =========  ===============  =======================================  ==========================
 
 The ranges bound what is a well-defined command, not what a vehicle can fly: a 0.5 s lap of a 3 m
@@ -53,7 +57,7 @@ import numpy as np
 from .base import Reference, Trajectory, get_trajectory, register_trajectory
 
 __all__ = [
-    "Stabilise", "Hover", "Takeoff", "Landing", "Circle", "Figure8", "smoothstep_jet", "DEFAULT_YAW_RATE",
+    "Stabilise", "Hover", "Takeoff", "Landing", "Circle", "Figure8", "smoothstep_jet", "exp_ramp_jet", "DEFAULT_YAW_RATE",
     "TrajectoryParam", "PARAMETERS", "parameter_table", "describe_parameters", "parse_trajectory_params",
 ]
 
@@ -130,22 +134,32 @@ def _reference(origin, jet, psi, yaw_rate) -> Reference:
 @dataclass(frozen=True)
 class TrajectoryParam:
     """One shape parameter of a trajectory: its allowed range [low, high] (low excluded when
-    ``low_open``), default and SI unit ("" for a pure number such as laps)."""
+    ``low_open``), default and SI unit ("" for a pure number such as laps). A parameter with
+    ``choices`` is a word instead (e.g. a ramp shape): its value is one of them and the range is unused."""
 
     name: str
-    default: float
+    default: float | str
     unit: str
-    low: float
-    high: float
+    low: float = 0.0
+    high: float = 0.0
     low_open: bool = False
+    choices: tuple = ()
 
     def range_text(self) -> str:
+        if self.choices:
+            return "{" + ", ".join(self.choices) + "}"
         unit = f" {self.unit}" if self.unit else ""
         return f"{'(' if self.low_open else '['}{self.low:g}, {self.high:g}]{unit}"
 
-    def check(self, value, trajectory: str = "") -> float:
-        """``value`` as a float inside the range; ValueError naming the parameter and its range."""
+    def check(self, value, trajectory: str = ""):
+        """``value`` as a float inside the range (a word among ``choices``); ValueError naming the
+        parameter and its range."""
         where = f"trajectory {trajectory!r} parameter {self.name}" if trajectory else f"trajectory parameter {self.name}"
+        if self.choices:
+            word = value.strip() if isinstance(value, str) else value
+            if word not in self.choices:
+                raise ValueError(f"{where} must be one of {self.range_text()}, got {value!r}")
+            return word
         try:
             if isinstance(value, bool):
                 raise TypeError
@@ -191,7 +205,13 @@ PARAMETERS: dict = {
         TrajectoryParam("ax", 1.0, "m", 0.0, _LENGTH, low_open=True),
         TrajectoryParam("ay", 1.5, "m", 0.0, _LENGTH, low_open=True),
         TrajectoryParam("period", 9.0, "s", 0.0, _TIME, low_open=True),
-        _ALTITUDE, _RAMP, _LAPS, _yaw_rate(DEFAULT_YAW_RATE),
+        TrajectoryParam("laps", 3.0, "", 0.0, 100.0, low_open=True),
+        TrajectoryParam("ramp", "exp", "", choices=("exp", "smoothstep")),
+        TrajectoryParam("ramp_time", 9.0, "s", 0.0, _TIME, low_open=True),
+        TrajectoryParam("altitude_profile", "swing", "", choices=("swing", "climb")),
+        TrajectoryParam("altitude", -0.6, "m", -_LENGTH, _LENGTH),
+        _yaw_rate(DEFAULT_YAW_RATE),
+        TrajectoryParam("clock_lead", 0.0, "s", 0.0, 1.0),
     ),
 }
 """{trajectory name: its shape parameters (:class:`TrajectoryParam`), in signature order}."""
@@ -209,7 +229,8 @@ def describe_parameters(name: str) -> str:
     table = parameter_table(name)
     if not table:
         return "none"
-    return ", ".join(f"{p.name} in {p.range_text()} (default {p.default:g})" for p in table)
+    return ", ".join(f"{p.name} in {p.range_text()} (default {p.default:g})" if not p.choices
+                     else f"{p.name} in {p.range_text()} (default {p.default})" for p in table)
 
 
 def _unknown(name: str, keys) -> ValueError:
@@ -349,42 +370,104 @@ class Circle(Trajectory):
         return _reference(origin, jet, psi0 + self.yaw_rate * t, self.yaw_rate)
 
 
-class Figure8(Trajectory):
-    """The paper's figure-eight (Lissajous) flight test (definitions §8).
+def exp_ramp_jet(t, ramp_time: float) -> np.ndarray:
+    """The authors' exponential ramp E(t) = 1 - exp(-t ln(100) / ramp_time) (0 for t <= 0; 0.99 at
+    t = ramp_time) and its time derivatives 1..4, shape (5, N). E is continuous at t = 0 but its
+    derivative jumps there (to ln(100) / ramp_time [1/s]), as in the authors' generator."""
+    lam = math.log(100.0) / ramp_time
+    on = t > 0.0
+    decay = np.where(on, np.exp(-lam * np.where(on, t, 0.0)), 1.0)
+    out = np.empty((_ORDER,) + np.shape(t))
+    out[0] = np.where(on, 1.0 - decay, 0.0)
+    for k in range(1, _ORDER):
+        out[k] = np.where(on, -((-lam) ** k) * decay, 0.0)  # d^k/dt^k (1 - e^{-lam t}) = -(-lam)^k e^{-lam t}
+    return out
 
-    x_d = origin + A(t) (ax sin(2 w t), ay (cos(w t) - 1), 0) + (0, 0, -altitude s(t / ramp_time)),
-    w = 2 pi / period, A(t) = s(t / ramp_time) with the C^4 smoothstep (module docstring): the amplitude
-    is ramped in over the first ``ramp_time`` seconds while the vehicle climbs to ``altitude`` above
-    the start; the phase runs from t = 0, so after the ramp ``laps`` full-amplitude laps follow and
-    duration = ramp_time + laps period (defaults: 3 + 3 x 9 = 30 s). The curve passes through the start
-    point (t = 0, 9, 18 ... s). Heading psi = psi0 + yaw_rate t.
+
+def _swing_jet(altitude: float, omega: float, t: np.ndarray) -> np.ndarray:
+    """Jet (5, N, 3) of (0, 0, -(altitude / 2)(1 - cos(omega t))) for t > 0, zero before: the height
+    above the start swings to ``altitude`` at mid-lap and back once a lap (up is -z)."""
+    jet = np.zeros((_ORDER, t.shape[0], 3))
+    if altitude != 0.0:
+        on = t > 0.0
+        c = _sinusoid_jet(1.0, omega, np.where(on, t, 0.0), cosine=True)
+        c[0] -= 1.0  # cos - 1
+        jet[:, :, 2] = np.where(on, 0.5 * altitude * c, 0.0)
+    return jet
+
+
+class Figure8(Trajectory):
+    """The paper's figure-eight (Lissajous) flight test, as the paper's authors fly it (definitions §8).
+
+    With w = 2 pi / period and the ramp A(t) (``ramp``):
+
+        x_d = origin + A(t) (ax sin(2 w t), ay (cos(w t) - 1), 0) + (0, 0, z(t))       (e3 down)
+        psi = psi0 + yaw_rate t A(t)        (ramp "exp"; with "smoothstep": psi0 + yaw_rate t)
+
+    * ``ramp="exp"`` (default, the authors' generator): A(t) = 1 - exp(-t ln(100) / ramp_time), 99 %
+      after ``ramp_time`` (default one lap, 9 s); the heading rate ramps in with it; duration =
+      laps period (27 s).
+    * ``ramp="smoothstep"``: A(t) the C^4 smoothstep over ``ramp_time`` (module docstring); the heading
+      turns at ``yaw_rate`` from t = 0; duration = ramp_time + laps period.
+    * ``altitude_profile="swing"`` (default, the authors'): z(t) = -(altitude / 2)(1 - cos(w t)), a
+      height ``altitude`` above the start at mid-lap and back at the end of each lap, from t = 0 without
+      a ramp. The default altitude = -0.6 m is how the authors' code flies it: 0.6 m *below* the start
+      (their comment intends a climb; ``altitude=0.6`` gives it).
+    * ``altitude_profile="climb"``: z(t) = -altitude s(t / ramp_time) with the smoothstep s: a climb to
+      ``altitude`` above the start during the ramp, then held.
+
+    equirotor's curve before (a 3 s C^4 ramp, a 0.6 m climb, 30 s) is ``ramp=smoothstep ramp_time=3
+    altitude_profile=climb altitude=0.6``.
+
+    ``clock_lead`` evaluates the whole curve that much later, x_d(t) = curve(t + clock_lead): the
+    authors' generator advances its clock before it computes, so the state at t_k is scored against
+    the curve at t_k + 5 ms. The default 0 scores each state against the curve at its own time
+    (definitions §8 says what that changes).
 
     Args:
         ax: amplitude along e1 [m], in (0, 50] (default 1.0).
         ay: amplitude along e2 [m], in (0, 50] (default 1.5).
         period: time per lap, 2 pi / w [s], in (0, 600] (default 9.0).
-        altitude: height above the start [m], in [0, 50] (default 0.6).
-        ramp_time: length of the amplitude ramp and the climb [s], in (0, 600] (default 3.0).
-        laps: full-amplitude laps after the ramp, in (0, 100] (default 3).
+        laps: laps flown, in (0, 100] (default 3).
+        ramp: amplitude ramp, "exp" or "smoothstep" (default "exp").
+        ramp_time: 99 % time of the "exp" ramp, or length of the "smoothstep" ramp and climb [s], in
+            (0, 600] (default 9.0).
+        altitude_profile: "swing" or "climb" (default "swing").
+        altitude: height above the start [m] at mid-lap ("swing") or after the ramp ("climb"), in
+            [-50, 50]; negative is below (default -0.6).
         yaw_rate: heading rate [rad/s], in [-2 pi, 2 pi] (default 20 deg/s).
+        clock_lead: time by which the curve runs ahead [s], in [0, 1] (default 0).
     """
 
     name = "figure8"
 
-    def __init__(self, ax: float = 1.0, ay: float = 1.5, period: float = 9.0, altitude: float = 0.6,
-                 ramp_time: float = 3.0, laps: float = 3.0, yaw_rate: float = DEFAULT_YAW_RATE):
-        _assign(self, ax=ax, ay=ay, period=period, altitude=altitude, ramp_time=ramp_time, laps=laps,
-                yaw_rate=yaw_rate)
-        self.duration = self.ramp_time + self.laps * self.period
+    def __init__(self, ax: float = 1.0, ay: float = 1.5, period: float = 9.0, laps: float = 3.0, ramp: str = "exp",
+                 ramp_time: float = 9.0, altitude_profile: str = "swing", altitude: float = -0.6,
+                 yaw_rate: float = DEFAULT_YAW_RATE, clock_lead: float = 0.0):
+        _assign(self, ax=ax, ay=ay, period=period, laps=laps, ramp=ramp, ramp_time=ramp_time,
+                altitude_profile=altitude_profile, altitude=altitude, yaw_rate=yaw_rate, clock_lead=clock_lead)
+        self.duration = self.laps * self.period + (self.ramp_time if self.ramp == "smoothstep" else 0.0)
 
     def reference(self, t, origin, psi0):
+        t = t + self.clock_lead
         w = 2.0 * math.pi / self.period
         shape = np.zeros((_ORDER, t.shape[0], 3))
         shape[:, :, 0] = _sinusoid_jet(self.ax, 2.0 * w, t, cosine=False)
         shape[:, :, 1] = _sinusoid_jet(self.ay, w, t, cosine=True)
         shape[0, :, 1] -= self.ay
-        jet = _leibniz(smoothstep_jet(t, self.ramp_time), shape) + _altitude_jet(self.altitude, self.ramp_time, t)
-        return _reference(origin, jet, psi0 + self.yaw_rate * t, self.yaw_rate)
+        exp = self.ramp == "exp"
+        amp = exp_ramp_jet(t, self.ramp_time) if exp else smoothstep_jet(t, self.ramp_time)
+        if self.altitude_profile == "swing":
+            z = _swing_jet(self.altitude, w, t)
+        else:
+            z = _altitude_jet(self.altitude, self.ramp_time, t)
+        jet = _leibniz(amp, shape) + z
+        if not exp:
+            return _reference(origin, jet, psi0 + self.yaw_rate * t, self.yaw_rate)
+        # psi = psi0 + r t A(t): psi' = r (A + t A'), psi'' = r (2 A' + t A'')
+        r = self.yaw_rate
+        b1d, b1d_dot, b1d_ddot = _heading(psi0 + r * t * amp[0], r * (amp[0] + t * amp[1]), r * (2.0 * amp[1] + t * amp[2]))
+        return Reference(origin + jet[0], jet[1], jet[2], jet[3], jet[4], b1d, b1d_dot, b1d_ddot)
 
 
 def _factory(cls):

@@ -57,15 +57,42 @@ def test_metrics_per_vehicle_and_from_a_start_time():
         flight_metrics({"ex": 1})
 
 
+def test_paper_convention_is_the_mean_of_per_axis_rmses():
+    """The synthetic errors are anisotropic (e_x = (3, 4, 0) cm): the norm convention gives 5 cm, the
+    paper's (3 + 4 + 0) / 3 = 2.33 cm."""
+    m = flight_metrics(synthetic_log())
+    assert m["ex_axis_rmse_cm"] == pytest.approx(7.0 / 3.0)
+    assert m["ex_rmse_cm"] == pytest.approx(5.0)
+    assert m["ev_axis_rmse_cms"] == pytest.approx(10.0 / 3.0)
+    assert m["eW_axis_rmse_degs"] == pytest.approx(math.degrees(0.2 / math.sqrt(2)) / 3.0, rel=1e-9)
+    assert m["f_rms_N"] == pytest.approx(math.sqrt((20.0**2 + 22.0**2) / 2.0))
+    # per vehicle, the per-axis RMSE runs over each vehicle's own samples
+    pv = flight_metrics(synthetic_log(), per_vehicle=True)
+    np.testing.assert_allclose(pv["ex_axis_rmse_cm"], [7.0 / 3.0] * 2)
+    np.testing.assert_allclose(pv["f_rms_N"], [20.0, 22.0])
+    # an isotropic error: the norm is sqrt(3) times the per-axis mean
+    log = synthetic_log()
+    log.ex[:] = 0.02
+    m = flight_metrics(log)
+    assert m["ex_rmse_cm"] == pytest.approx(math.sqrt(3.0) * m["ex_axis_rmse_cm"])
+
+
 def test_table_formatter():
     rows = {"geometric": flight_metrics(synthetic_log()), **PAPER_SIM_ROWS}
-    plain = format_metrics_table(rows)
+    plain = format_metrics_table(rows)  # the paper's convention by default
     lines = plain.splitlines()
     assert len(lines) == 2 + len(rows)
-    assert "e_x (cm)" in lines[0] and "max|M3| (N m)" in lines[0]
-    assert lines[2].split() == ["geometric", "5.00", "10.00", "8.10", "0.91", "21.00", "0.070"]
+    assert "e_x (cm)" in lines[0] and "max|M3| (N m)" in lines[0] and "f (N)" in lines[0]
+    assert lines[2].split() == ["geometric", "2.33", "3.33", "2.70", "0.91", "21.02", "0.070"]
     assert lines[-1].split()[-6:] == ["7.54", "10.16", "7.02", "0.29", "21.41", "0.012"]
     assert len({len(line) for line in lines}) == 1  # aligned columns
+    norm = format_metrics_table({"geometric": rows["geometric"]}, metric="norm").splitlines()
+    assert "|e_x| (cm)" in norm[0] and "mean f (N)" in norm[0]
+    assert norm[2].split() == ["geometric", "5.00", "10.00", "8.10", "0.91", "21.00", "0.070"]
+    with pytest.raises(ValueError, match="lacks.*norm convention"):
+        format_metrics_table(PAPER_SIM_ROWS, metric="norm")  # the paper's rows exist in its convention only
+    with pytest.raises(ValueError, match="metric must be one of.*norm.*paper"):
+        format_metrics_table(rows, metric="axis")
     md = format_metrics_table(list(rows.items()), style="markdown", label="policy").splitlines()
     assert md[0].startswith("| policy") and md[1].startswith("|:-")
     assert all(len(re.findall(r"(?<!\\)\|", line)) == 8 for line in md)  # 7 cells; M3's pipes escaped
@@ -73,7 +100,7 @@ def test_table_formatter():
     with pytest.raises(ValueError, match="style"):
         format_metrics_table(rows, style="latex")
     with pytest.raises(ValueError, match="lacks"):
-        format_metrics_table({"x": {"ex_rmse_cm": 1.0}})
+        format_metrics_table({"x": {"ex_axis_rmse_cm": 1.0}})
     with pytest.raises(ValueError, match="at least one"):
         format_metrics_table({})
 
@@ -278,7 +305,7 @@ def test_table_shows_crashes_and_a_dash_for_no_flight():
     down = {**{k: math.nan for k in METRIC_KEYS}, "n_crashed": 1, "n_vehicles": 1}
     lines = format_metrics_table([("good", ok), ("falling", down), *PAPER_SIM_ROWS.items()]).splitlines()
     assert lines[0].split()[:2] == ["controller", "crashed"]
-    assert lines[2].split()[:5] == ["good", "0", "of", "2", "5.00"]
+    assert lines[2].split()[:5] == ["good", "0", "of", "2", "2.33"]
     assert lines[3].split() == ["falling", "1", "of", "1"] + ["–"] * 6
     assert lines[4].split()[:2] == ["paper", "Mono-MLP"] and lines[4].split()[2] == "14.50"
     assert len({len(line) for line in lines}) == 1

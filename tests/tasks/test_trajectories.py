@@ -1,9 +1,11 @@
+import inspect
 import math
 
 import numpy as np
 import pytest
 
 from equirotor.tasks import Reference, get_trajectory, trajectory_names
+from equirotor.tasks import trajectories as TR
 from equirotor.tasks.trajectories import DEFAULT_YAW_RATE, smoothstep_jet
 
 FLIGHT_TESTS = ("hover", "takeoff", "landing", "circle", "figure8")
@@ -37,9 +39,13 @@ def test_analytic_derivatives_match_finite_differences(name, rng):
     _fd_check(traj, t, origin, psi0)
 
 
+# equirotor's figure-eight before the authors' curve, still reachable by its parameters
+SMOOTH_FIGURE8 = {"ramp": "smoothstep", "ramp_time": 3.0, "altitude_profile": "climb", "altitude": 0.6}
+
+
 @pytest.mark.parametrize("name", ["takeoff", "landing", "circle", "figure8"])
 def test_derivatives_continuous_across_the_ramp_ends(name):
-    traj = get_trajectory(name)
+    traj = get_trajectory(name, **(SMOOTH_FIGURE8 if name == "figure8" else {}))
     t_end = traj.rise_time if name in ("takeoff", "landing") else traj.ramp_time
     for tb in (0.0, t_end):
         before, after = traj(np.array([tb - 1e-9])), traj(np.array([tb + 1e-9]))
@@ -67,9 +73,9 @@ def test_shapes_origin_and_heading_for_n_vehicles(name, rng):
     shifted = traj(t, origin + 1.0, psi0)
     np.testing.assert_allclose(shifted.x_d, ref.x_d + 1.0)
     np.testing.assert_allclose(shifted.v_d, ref.v_d)
-    # the heading is psi0 + rate t
+    # the heading is psi0 + rate t (the authors' figure-eight ramps the rate in: psi0 + rate t E(t))
     rate = getattr(traj, "yaw_rate", 0.0)
-    psi = psi0 + rate * t
+    psi = psi0 + rate * t * (1.0 - np.exp(-t * math.log(100.0) / 9.0) if name == "figure8" else 1.0)
     np.testing.assert_allclose(ref.b1d[:, :2], np.stack([np.cos(psi), np.sin(psi)], axis=1), atol=1e-12)
 
 
@@ -79,29 +85,67 @@ def test_starts_at_rest_at_the_origin(name):
     origin = np.array([[0.3, -0.2, -1.0]])
     ref = traj(np.zeros(1), origin, np.array([0.7]))
     np.testing.assert_allclose(ref.x_d, origin, atol=1e-15)
-    for f in ("v_d", "a_d", "j_d", "s_d"):
+    # the authors' figure-eight starts at rest but not with zero acceleration (its ramp's slope jumps at 0)
+    for f in ("v_d",) if name == "figure8" else ("v_d", "a_d", "j_d", "s_d"):
         np.testing.assert_allclose(getattr(ref, f), 0.0, atol=1e-15, err_msg=f)
     np.testing.assert_allclose(ref.b1d, [[math.cos(0.7), math.sin(0.7), 0.0]])
 
 
-def test_figure8_is_the_spec_lissajous_after_the_ramp():
+def test_figure8_is_the_authors_curve():
+    """The closed form of definitions §8 at sample times: 3 laps of 9 s, the exponential ramp
+    E(t) = 1 - exp(-t ln(100) / 9 s), the altitude swing 0.6 m below the start at mid-lap (e3 down), the
+    heading psi0 + 20 deg/s t E(t)."""
     traj = get_trajectory("figure8")
-    assert traj.duration == pytest.approx(30.0)  # 3 s ramp + 3 laps of 9 s
+    assert traj.duration == pytest.approx(27.0)
     assert traj.yaw_rate == pytest.approx(math.radians(20.0)) == DEFAULT_YAW_RATE
     w = 2 * math.pi / 9.0
+    t = np.linspace(0.0, 27.0, 541)
+    E = 1.0 - np.exp(-t * math.log(100.0) / 9.0)
+    ref = traj(t, np.zeros((t.size, 3)), np.full(t.size, 0.4))
+    expect = np.stack([np.sin(2 * w * t) * E, 1.5 * (np.cos(w * t) - 1.0) * E, 0.3 * (1.0 - np.cos(w * t))], axis=1)
+    np.testing.assert_allclose(ref.x_d, expect, atol=1e-12)
+    psi = 0.4 + math.radians(20.0) * t * E
+    np.testing.assert_allclose(ref.b1d, np.stack([np.cos(psi), np.sin(psi), 0 * t], axis=1), atol=1e-12)
+    # v_d is the analytic derivative: x1' = 2 w cos(2wt) E + sin(2wt) E'
+    dE = math.log(100.0) / 9.0 * np.exp(-t * math.log(100.0) / 9.0)
+    np.testing.assert_allclose(ref.v_d[:, 0], 2 * w * np.cos(2 * w * t) * E + np.sin(2 * w * t) * dE, atol=1e-12)
+    # 0.6 m below the start at every mid-lap, back over the start point at the end of every lap
+    mid = traj(np.array([4.5, 13.5, 22.5])).x_d
+    np.testing.assert_allclose(mid[:, 2], 0.6, atol=1e-12)
+    np.testing.assert_allclose(traj(np.array([9.0, 18.0, 27.0])).x_d, 0.0, atol=1e-12)
+    # gentler than the curve before: peak |a_d| 2.02 m/s^2 (the smoothstep curve: 3.06)
+    fine = np.linspace(0.0, 27.0, 5401)
+    assert np.linalg.norm(traj(fine).a_d, axis=1).max() == pytest.approx(2.0208, abs=1e-3)
+    old = get_trajectory("figure8", **SMOOTH_FIGURE8)
+    assert np.linalg.norm(old(np.linspace(0, 30, 6001)).a_d, axis=1).max() == pytest.approx(3.0606, abs=1e-3)
+
+
+def test_figure8_parameters_give_the_curve_before_and_the_climb():
+    old = get_trajectory("figure8", **SMOOTH_FIGURE8)
+    assert old.duration == pytest.approx(30.0)  # 3 s ramp + 3 laps of 9 s
+    w = 2 * math.pi / 9.0
     t = np.linspace(3.0, 30.0, 301)
-    ref = traj(t)
+    ref = old(t)
     expect = np.stack([np.sin(2 * w * t), 1.5 * (np.cos(w * t) - 1.0), np.full_like(t, -0.6)], axis=1)
     np.testing.assert_allclose(ref.x_d, expect, atol=1e-12)
-    np.testing.assert_allclose(ref.v_d[:, 0], 2 * w * np.cos(2 * w * t), atol=1e-12)
     np.testing.assert_allclose(ref.s_d[:, 1], 1.5 * w**4 * np.cos(w * t), atol=1e-12)
-    # back over the start point, 0.6 m up, at the end of every lap
-    laps = traj(np.array([9.0, 18.0, 27.0]))
-    np.testing.assert_allclose(laps.x_d, [[0, 0, -0.6]] * 3, atol=1e-12)
-    # during the ramp the path stays inside the full figure-eight's bounding box
-    early = traj(np.linspace(0.0, 3.0, 61)).x_d
-    assert np.all(np.abs(early[:, 0]) <= 1.0) and np.all((early[:, 1] <= 1e-12) & (early[:, 1] >= -3.0))
-    assert np.all(np.diff(-early[:, 2]) >= -1e-12)  # climbing monotonically
+    # the climb the authors' comment intends: up is -z
+    up = get_trajectory("figure8", altitude=0.6)
+    assert up(np.array([4.5])).x_d[0, 2] == pytest.approx(-0.6)
+    # the clock lead shifts the whole curve: x_d(t) = curve(t + lead)
+    lead = get_trajectory("figure8", clock_lead=0.005)
+    t = np.array([0.0, 1.0, 13.0])
+    np.testing.assert_allclose(lead(t).x_d, get_trajectory("figure8")(t + 0.005).x_d, atol=1e-15)
+    np.testing.assert_allclose(lead(t).b1d_dot, get_trajectory("figure8")(t + 0.005).b1d_dot, atol=1e-15)
+
+
+def test_exp_ramp_jet():
+    t = np.array([-1.0, 0.0, 0.3, 9.0])
+    e = TR.exp_ramp_jet(t, 9.0)
+    lam = math.log(100.0) / 9.0
+    np.testing.assert_allclose(e[0], [0.0, 0.0, 1 - math.exp(-0.3 * lam), 0.99], atol=1e-15)
+    np.testing.assert_allclose(e[1:, :2], 0.0)
+    np.testing.assert_allclose(e[1:, 2], [-((-lam) ** k) * math.exp(-0.3 * lam) for k in range(1, 5)])
 
 
 def test_takeoff_and_landing_profiles():
@@ -165,7 +209,10 @@ def test_unknown_parameter_is_a_clear_error():
         ("circle", {"radius": -1.0}, "radius"),
         ("circle", {"period": 0.0}, "period"),
         ("circle", {"ramp_time": float("nan")}, "ramp_time"),
-        ("figure8", {"altitude": -0.1}, "altitude"),
+        ("figure8", {"altitude": -51.0}, "altitude"),
+        ("figure8", {"ramp": "linear"}, "ramp"),
+        ("figure8", {"altitude_profile": 1.0}, "altitude_profile"),
+        ("figure8", {"clock_lead": 2.0}, "clock_lead"),
         ("figure8", {"laps": 0}, "laps"),
         ("figure8", {"ax": "big"}, "ax"),
         ("hover", {"yaw_rate": float("inf")}, "yaw_rate"),
@@ -188,9 +235,6 @@ def test_bad_call_arguments():
 
 
 # -- the parameter table (issue 9: --param KEY=VALUE) -----------------------------------------------
-import inspect  # noqa: E402
-
-from equirotor.tasks import trajectories as TR  # noqa: E402
 
 
 def test_parameter_table_matches_the_constructors_and_the_docstring():
@@ -203,11 +247,11 @@ def test_parameter_table_matches_the_constructors_and_the_docstring():
         table = TR.PARAMETERS[name]
         assert [p.name for p in table] == list(sig), name
         for p in table:
-            assert p.default == pytest.approx(sig[p.name]), (name, p.name)
+            assert p.default == (sig[p.name] if p.choices else pytest.approx(sig[p.name])), (name, p.name)
             p.check(p.default, name)  # every default is inside its range
             assert p.name in TR.__doc__
         traj = get_trajectory(name)
-        assert traj.params() == {p.name: pytest.approx(p.default) for p in table}
+        assert traj.params() == {p.name: p.default if p.choices else pytest.approx(p.default) for p in table}
         assert cls.PARAMS == table
 
 
