@@ -108,5 +108,51 @@ def _add_flight_test_arguments(p) -> None:
                    help="registered trajectory name flown by every policy and the baseline (default: figure8)")
     _add_param_argument(p)
     p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="flight length in seconds (default: the trajectory's own, 30 s for figure8)")
+                   help="flight length in seconds (default: the trajectory's own, 27 s for figure8)")
     _add_feedforward_argument(p)
+    _add_metric_argument(p)
+    _add_released_argument(p)
+    _add_actors_arguments(p, repeat=True)
+
+
+# -- the tables' convention and actors exported elsewhere (fly, evaluate, report, stress) ---------------
+def _add_metric_argument(p) -> None:
+    p.add_argument("--metric", choices=("paper", "norm"), default="paper",
+                   help="the table's convention (docs/definitions.md §8): paper (default; the paper's authors' mean of "
+                   "the per-axis RMSEs and RMS thrust, in which the paper's rows are) or norm (RMSE of the error "
+                   "vector's length, mean thrust)")
+
+
+def _add_actors_arguments(p, repeat: bool = False) -> None:
+    help_ = ("fly actors exported elsewhere (TorchScript .pt or ONNX .onnx): one file is a monolithic actor, two "
+             "the modular pair (translational, then yaw); read under --convention")
+    if repeat:
+        p.add_argument("--actors", nargs="+", action="append", type=Path, default=None, metavar="FILE",
+                       help=help_ + "; repeat for several rows")
+    else:
+        p.add_argument("--actors", nargs="+", type=Path, default=None, metavar="FILE", help=help_)
+    p.add_argument("--convention", default="gym-rotor",
+                   help="observation/action convention of --actors: gym-rotor (the paper authors' code; default) or "
+                   "equirotor (this package's, e.g. its own TorchScript export)")
+
+
+def _foreign_controller(paths, args):
+    """The :class:`ForeignController` of --actors files under --convention (ValueError naming the file,
+    the widths or the convention)."""
+    from ..evaluation.foreign import ForeignController
+
+    try:
+        return ForeignController.from_files(list(paths), args.convention, feedforward=getattr(args, "feedforward", False))
+    except ValueError as e:
+        raise ValueError(f"--actors: {e}") from None
+
+
+def _foreign_rows(args) -> list:
+    """One :class:`ForeignController` per --actors group."""
+    return [_foreign_controller(group, args) for group in (args.actors or [])]
+
+
+def _add_released_argument(p) -> None:
+    p.add_argument("--released", type=Path, default=None, metavar="DIR",
+                   help="folder of the paper authors' released actors (default: $EQUIROTOR_RELEASED or "
+                   "shared/reference-policies/gym-rotor beside the checkout); their rows are flown with --paper")

@@ -6,7 +6,8 @@ import json
 import sys
 from pathlib import Path
 
-from .common import _add_flight_test_arguments, _expand_sweep_dirs, _safe_name, _trajectory
+from .common import _add_flight_test_arguments, _expand_sweep_dirs, _foreign_rows, _safe_name, _trajectory
+
 
 def add_evaluate_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
@@ -14,16 +15,19 @@ def add_evaluate_parser(subparsers) -> argparse.ArgumentParser:
         help="fly trained runs and the geometric baseline on a trajectory; print and save the flight-test table (docs/definitions.md §8)",
         description="Fly every run's deterministic policy and the geometric controller (always the first "
         "row) on the same flight test (nominal vehicle, 200 Hz, motor saturation on) and print the paper's "
-        "table: RMSE of e_x, e_v, e_Omega, e_b1, mean thrust, max |M3|, with 'k of n crashed' per row and the "
-        "means over the flights that did not crash (crash rule: docs/design.md). The table is saved as CSV, Markdown "
-        "and JSON (eval_<trajectory>.*) in --out.",
+        "table: e_x, e_v, e_Omega, e_b1, thrust, max |M3| in the paper's convention (--metric), with 'k of n "
+        "crashed' per row and the means over the flights that did not crash (crash rule: docs/design.md). "
+        "--paper adds the paper's rows and the paper authors' released actors flown here; --actors adds actors "
+        "exported elsewhere. The table is saved as CSV, Markdown and JSON (eval_<trajectory>.*) in --out.",
     )
     _add_flight_test_arguments(p)
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="folder for the tables (default: 'eval' next to the first run, or runs/eval)")
     p.add_argument("--json", action="store_true",
-                   help="print only one JSON object: rows keyed by label with the six metric keys (plus std, details)")
-    p.add_argument("--paper", action="store_true", help="add the paper's simulation rows (figure-eight) to the table")
+                   help="print only one JSON object: rows keyed by label with the metric keys of both conventions "
+                   "(plus std, details)")
+    p.add_argument("--paper", action="store_true",
+                   help="add the paper's simulation rows (figure-eight) and the released actors' rows to the table")
     p.add_argument("--no-saturate", action="store_true",
                    help="apply the commanded wrench without motor saturation (reference-code behaviour)")
     p.add_argument("--plots", action="store_true",
@@ -37,10 +41,14 @@ def _run_evaluate(args) -> int:
     from ..evaluation.evaluate import default_out_dir, evaluate_runs
     from ..evaluation.runs import find_runs, group_runs
 
+    if args.paper and args.metric != "paper":
+        raise ValueError("--paper prints the paper's rows, which are in the paper's convention: drop --metric norm")
     trajectory = _trajectory(args)
+    foreign = _foreign_rows(args)
     runs = find_runs(_expand_sweep_dirs(args.run_dirs)[0]) if args.run_dirs else []
     ev = evaluate_runs(runs, trajectory=trajectory, duration=args.duration, saturate=not args.no_saturate,
-                       progress=lambda msg: print(msg, file=sys.stderr), feedforward=args.feedforward)
+                       progress=lambda msg: print(msg, file=sys.stderr), feedforward=args.feedforward,
+                       metric=args.metric, released=(args.released or True) if args.paper else False, foreign=foreign)
     out = args.out if args.out is not None else default_out_dir(runs)
     paths = ev.save(out, paper=args.paper)
     figures = []
@@ -107,6 +115,7 @@ def _run_report(args) -> int:
                         column=args.column, timeseries=not args.no_timeseries,
                         progress=lambda msg: print(msg, file=sys.stderr),
                         tables=[t for s in sweeps for t in s.grid_table()], extra_trajectories=extra,
-                        feedforward=args.feedforward)
+                        feedforward=args.feedforward, metric=args.metric, foreign=_foreign_rows(args),
+                        released=args.released if args.released is not None else None)
     print(f"report: {path} ({path.stat().st_size / 1e6:.1f} MB, self-contained)")
     return 0

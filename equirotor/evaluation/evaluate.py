@@ -37,6 +37,7 @@ from .flight import fly
 from .flightlog import FlightLog, _atomic_write
 from .metrics import METRIC_COLUMNS, METRIC_CONVENTIONS, METRIC_KEYS, PAPER_SIM_ROWS, crashed_text, flight_metrics, metric_keys
 from .policy import PolicyController
+from .released import RELEASED_ENV, released_controllers
 from .runs import RunGroup, RunInfo, find_runs, group_runs
 
 __all__ = [
@@ -90,7 +91,8 @@ class FlownRun:
 class TableRow:
     """One table row: the baseline, one configuration (several seeds) or a paper reference row.
 
-    kind: "baseline" | "policy" | "paper". mean / std: {metric key: float} (std nan for n < 2 and for
+    kind: "baseline" | "policy" | "released" (the paper authors' actors, flown here) | "foreign" (other
+    exported actors) | "paper". mean / std: {metric key: float} (std nan for n < 2 and for
     the baseline / paper rows; mean nan when every flight crashed or failed). n: flights in the mean;
     n_failed: diverged flights, n_crashed: crashed ones (neither in the mean). flights: the flights
     behind the row.
@@ -284,7 +286,7 @@ class Evaluation:
         for r in self.rows:
             crashes = [f for f in r.flights if f.crashed]
             if crashes:
-                when = ", ".join(("baseline" if f.run is None else f"seed {f.run.seed}") + f" at {f.crash_time_s:.2f} s"
+                when = ", ".join(("the flight" if f.run is None else f"seed {f.run.seed}") + f" at {f.crash_time_s:.2f} s"
                                  for f in crashes)
                 out.append(f"{r.label}: {r.n_crashed} of {r.n_flights} flights crashed ({when}) and are not in the mean")
             if r.n_failed:
@@ -424,9 +426,17 @@ def default_out_dir(runs) -> Path:
     return first.parent / "eval"
 
 
+def _controller_row(ctrl, kind: str, traj, fly_kw, note: str) -> TableRow:
+    """One flown row of a controller object that is no run of this package (``kind``: "released" or "foreign")."""
+    f = _fly_one(ctrl.name, None, ctrl, traj, fly_kw)
+    nan = {k: math.nan for k in METRIC_KEYS}
+    return TableRow(label=ctrl.name, kind=kind, mean=dict(f.metrics) if f.counted else nan, std=dict(nan),
+                    n=int(f.counted), n_failed=int(not f.ok), flights=[f], n_crashed=int(f.crashed), notes=[note])
+
+
 def evaluate_runs(runs=(), trajectory="figure8", duration: float | None = None, params: QuadParams | None = None,
                   saturate: bool = True, baseline: str = "geometric", batch: bool = True, progress=None,
-                  feedforward: bool = False, metric: str = "paper") -> Evaluation:
+                  feedforward: bool = False, metric: str = "paper", released=False, foreign=()) -> Evaluation:
     """Fly the baseline and every run on ``trajectory`` and build the table rows.
 
     Args:
@@ -443,6 +453,11 @@ def evaluate_runs(runs=(), trajectory="figure8", duration: float | None = None, 
         metric: the tables' convention, "paper" (default: the paper's authors' per-axis RMSEs, in
             which the paper's rows are) or "norm" (:mod:`equirotor.evaluation.metrics`); every metric of
             both is computed and saved either way.
+        released: also fly the paper authors' released actors (:mod:`equirotor.evaluation.released`,
+            gym-rotor convention) as rows of their own: True finds them (a note says so when they are
+            not found), a path names their folder, False (default) leaves them out.
+        foreign: controller objects flown as rows of their own (e.g.
+            :class:`~equirotor.evaluation.foreign.ForeignController`; labelled by their ``name``).
     """
     metric_keys(metric)
     traj = get_trajectory(trajectory)
@@ -469,6 +484,16 @@ def evaluate_runs(runs=(), trajectory="figure8", duration: float | None = None, 
         rows.append(TableRow(label=feedforward_label(g.row_label, feedforward), kind="policy", mean=mean, std=std,
                              n=len(counted), n_failed=sum(not f.ok for f in flights), group=g, flights=flights, notes=list(g.notes),
                              n_crashed=sum(f.crashed for f in flights)))
+    extra = [(c, "foreign", "an actor exported elsewhere, flown under its own convention") for c in foreign]
+    if released is not False:
+        found = released_controllers(None if released is True else released, feedforward=feedforward)
+        if not found:
+            rows[0].notes.append(f"the paper authors' released actors were not found (set ${RELEASED_ENV} to their folder)")
+        extra += [(c, "released", "the paper authors' released actors (gym-rotor convention), flown here")
+                  for c in found.values()]
+    for ctrl, kind, note in extra:
+        say(f"flying {ctrl.name}")
+        rows.append(_controller_row(ctrl, kind, traj, fly_kw, note))
     used = base.log.meta["duration"]
     return Evaluation(trajectory=traj.name, duration=float(used), saturate=bool(saturate), rows=rows,
                       trajectory_params=traj.params(), feedforward=bool(feedforward), metric=metric)

@@ -22,7 +22,7 @@ import numpy as np
 from .. import __version__
 from .evaluate import METRIC_UNITS, Evaluation, TableRow, evaluate_runs
 from .flightlog import _atomic_write
-from .metrics import METRIC_COLUMNS, METRIC_KEYS, PAPER_SIM_ROWS
+from .metrics import METRIC_COLUMNS, METRIC_CONVENTIONS, metric_keys
 from .plots import (
     BAND_SIGMA, CURVE_COLUMNS, EMA_WEIGHT, figure_png_base64, flight_path_figure, group_curve_stats,
     learning_curves_figure, smoothing_caption, time_series_figure,
@@ -35,6 +35,7 @@ MAX_3D_POINTS = 3000
 """Samples per trace in the interactive 3-D view (every k-th sample; the tables use all samples)."""
 
 _BASELINE_COLOUR = "tab:gray"
+_REFERENCE_COLOUR = "tab:olive"  # actors that are no run of this package (the released ones, --actors)
 
 # Records errors before anything else runs, so that a failure while loading plotly.js shows too.
 _ERROR_HOOK = """<script>
@@ -91,6 +92,7 @@ th, td { border: 1px solid #ccc; padding: 0.3em 0.6em; text-align: right; }
 th:first-child, td:first-child { text-align: left; }
 tr.baseline td { font-weight: bold; background: #f3f3f3; }
 tr.paper td { color: #555; font-style: italic; }
+tr.released td, tr.foreign td { color: #234; }
 tr.crashed td:nth-child(3) { color: #b00; font-weight: bold; }
 .caption { color: #555; font-size: 0.9em; max-width: 60em; }
 .errors { background: #fdd; border: 1px solid #c00; padding: 0.6em; white-space: pre-wrap; }
@@ -118,8 +120,9 @@ def _cell(mean, std, fmt) -> str:
     return fmt.format(mean) + (f" ± {fmt.format(std)}" if math.isfinite(std) else "")
 
 
-def _metrics_table(rows: list) -> str:
-    head = "".join(f"<th>{_e(METRIC_COLUMNS[k][0])}</th>" for k in METRIC_KEYS)
+def _metrics_table(rows: list, metric: str = "paper") -> str:
+    keys = metric_keys(metric)
+    head = "".join(f"<th>{_e(METRIC_COLUMNS[k][0])}</th>" for k in keys)
     out = [f"<table class='metrics'><thead><tr><th>controller</th><th>n</th><th>crashed</th>{head}</tr></thead>"
            "<tbody>"]
     for r in rows:
@@ -127,15 +130,10 @@ def _metrics_table(rows: list) -> str:
         n = "" if r.kind == "paper" else str(r.n)
         crashed = r.crashed_text()
         cls = r.kind + (" crashed" if getattr(r, "n_crashed", 0) else "")
-        cells = "".join(f"<td>{_e(_cell(r.mean[k], r.std[k], METRIC_COLUMNS[k][1]))}</td>" for k in METRIC_KEYS)
+        cells = "".join(f"<td>{_e(_cell(r.mean[k], r.std[k], METRIC_COLUMNS[k][1]))}</td>" for k in keys)
         out.append(f"<tr class='{_e(cls)}'><td>{_e(label)}</td><td>{n}</td><td>{_e(crashed)}</td>{cells}</tr>")
     out.append("</tbody></table>")
     return "".join(out)
-
-
-def _paper_rows() -> list:
-    nan = {k: math.nan for k in METRIC_KEYS}
-    return [TableRow(label=k, kind="paper", mean=dict(v), std=dict(nan), n=1) for k, v in PAPER_SIM_ROWS.items()]
 
 
 def _img(fig, alt: str, dpi: int) -> str:
@@ -191,7 +189,8 @@ def _trajectory_figure(evaluation: Evaluation, max_points: int) -> tuple[str, in
         p = f.log.x[sl, 0] * up
         t = f.log.t[sl]
         eb1 = np.degrees(np.abs(f.log.eb1[sl, 0]))
-        colour = _hex(_BASELINE_COLOUR if row.kind == "baseline" else framework_colour(row.group.framework_label))
+        colour = _hex(framework_colour(row.group.framework_label) if row.group is not None else
+                      _BASELINE_COLOUR if row.kind == "baseline" else _REFERENCE_COLOUR)
         text = [f"t = {a:.2f} s, |e_b1| = {b:.2f} deg" for a, b in zip(t, eb1)]
         name = _flight_caption(row, f)
         traces.append(go.Scatter3d(x=p[:, 0], y=p[:, 1], z=p[:, 2], mode="lines", name=name,
@@ -296,17 +295,19 @@ def render_report(evaluation: Evaluation, groups=(), title: str | None = None, c
 
     # table
     body.append("<h2>Flight test</h2>")
-    body.append(_metrics_table(evaluation.rows))
+    body.append(f"<p class='caption'>{_e(METRIC_CONVENTIONS[evaluation.metric])} (docs/definitions.md §8).</p>")
+    body.append(_metrics_table(evaluation.rows, evaluation.metric))
     body.append("<ul class='caption'>" + "".join(f"<li>{_e(n)}</li>" for n in evaluation.notes()) +
                 "<li>units: " + _e(", ".join(f"{k} [{u}]" for k, u in METRIC_UNITS.items())) + "</li></ul>")
-    if evaluation.trajectory == "figure8":
+    if evaluation.trajectory == "figure8" and evaluation.metric == "paper":
+        paper = [r for r in evaluation.with_paper_rows() if r.kind == "paper"]
         body.append("<p class='caption'>For reference, the paper's simulation rows (docs/definitions.md §8; quoted, not "
-                    "re-computed here):</p>" + _metrics_table(_paper_rows()))
+                    "re-computed here; the paper's convention, as the table above):</p>" + _metrics_table(paper))
     for ev in extra:
         if not isinstance(ev, Evaluation):
             raise ValueError(f"render_report extra needs Evaluation objects, got {type(ev).__name__}")
         body.append(f"<h2>Flight test: {_e(ev.trajectory)}</h2><p class='caption'>{_e(ev.title())}.</p>")
-        body.append(_metrics_table(ev.rows))
+        body.append(_metrics_table(ev.rows, ev.metric))
         body.append("<ul class='caption'>" + "".join(f"<li>{_e(n)}</li>" for n in ev.notes()) + "</ul>")
 
     # learning curves
@@ -347,7 +348,8 @@ def render_report(evaluation: Evaluation, groups=(), title: str | None = None, c
 def build_report(runs=(), out_path="report.html", trajectory="figure8", duration: float | None = None,
                  evaluation: Evaluation | None = None, title: str | None = None, column: str = "return_mean",
                  weight: float = EMA_WEIGHT, timeseries: bool = True, max_points: int = MAX_3D_POINTS,
-                 progress=None, tables=(), extra_trajectories=(), feedforward: bool = False) -> Path:
+                 progress=None, tables=(), extra_trajectories=(), feedforward: bool = False, metric: str = "paper",
+                 released=None, foreign=()) -> Path:
     """Evaluate ``runs`` (unless ``evaluation`` is given) and write the report page to ``out_path``.
 
     Args:
@@ -364,13 +366,20 @@ def build_report(runs=(), out_path="report.html", trajectory="figure8", duration
         extra_trajectories: further flight tests (e.g. ("circle", "hover")), one table each, of
             ``duration`` too (None: each trajectory's own).
         feedforward: fly the policies with the reference feed-forward (:func:`evaluate_runs`).
+        metric: the tables' convention ("paper", default, or "norm"; :func:`evaluate_runs`).
+        released: the paper authors' released actors as rows (:func:`evaluate_runs`); None (default):
+            on the figure-eight, where the paper's rows are shown.
+        foreign: further controller objects flown as rows of the main table (:func:`evaluate_runs`).
     """
+    if released is None:
+        released = getattr(trajectory, "name", trajectory) == "figure8"
     infos = find_runs(list(runs)) if runs else []
     groups = group_runs(infos)
     if evaluation is None:
         evaluation = evaluate_runs(infos, trajectory=trajectory, duration=duration, progress=progress,
-                                   feedforward=feedforward)
-    extra = [evaluate_runs(infos, trajectory=t, duration=duration, progress=progress, feedforward=feedforward)
+                                   feedforward=feedforward, metric=metric, released=released, foreign=foreign)
+    extra = [evaluate_runs(infos, trajectory=t, duration=duration, progress=progress, feedforward=feedforward,
+                           metric=metric)
              for t in extra_trajectories if t != trajectory]
     page = render_report(evaluation, groups, title=title, column=column, weight=weight, timeseries=timeseries,
                          max_points=max_points, tables=tables, extra=extra)

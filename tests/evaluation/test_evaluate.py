@@ -129,7 +129,7 @@ def test_tables_of_a_synthetic_flight_hold_the_known_metrics():
     mean, std = aggregate_metrics([m, {k: 3 * v for k, v in m.items()}])
     rows = [TableRow(BASELINE_LABEL, "baseline", dict(m), dict(nan), 1, flights=[base]),
             TableRow("Mod-EMLP (TD3), n=2", "policy", mean, std, 2)]
-    ev = Evaluation(trajectory="synthetic", duration=2.0, saturate=True, rows=rows)
+    ev = Evaluation(trajectory="synthetic", duration=2.0, saturate=True, rows=rows, metric="norm")
     table = list(csv.DictReader(io.StringIO(ev.csv_text())))
     assert [r["label"] for r in table] == [BASELINE_LABEL, "Mod-EMLP (TD3), n=2"]
     for k, v in known.items():
@@ -145,7 +145,10 @@ def test_tables_of_a_synthetic_flight_hold_the_known_metrics():
     assert set(js["rows"][BASELINE_LABEL]) == set(METRIC_KEYS)
     assert js["std"][BASELINE_LABEL]["ex_rmse_cm"] is None
     paper = ev.to_dict(paper=True)
-    assert paper["rows"]["paper Mod-EMLP"]["ex_rmse_cm"] == 7.54
+    assert paper["rows"]["paper Mod-EMLP"]["ex_axis_rmse_cm"] == 7.54  # the paper's own convention
+    assert paper["rows"]["paper Mod-EMLP"]["ex_rmse_cm"] is None  # never in the norm one
+    with pytest.raises(ValueError, match="paper's convention"):
+        ev.table(paper=True)  # a norm table does not print the paper's rows
     with pytest.raises(ValueError, match="style"):
         format_evaluation_table(rows, style="latex")
 
@@ -289,12 +292,13 @@ def test_cli_evaluate_prints_table_default_out_and_plots(runs_root, tmp_path):
     lines = stdout.splitlines()
     assert lines[0].startswith("Flight test 'figure8': 0.20 s") and "e_x (cm)" in lines[1]
     assert lines[3].startswith(BASELINE_LABEL) and lines[4].startswith("Mono-MLP (TD3)")
-    assert "paper Mod-EMLP" in stdout
+    assert "paper Mod-EMLP" in stdout and "released Mod-EMLP pair" in stdout and "released Mono-EMLP" in stdout
     out = run.parent / "eval"
     assert (out / "eval_figure8.csv").is_file() and (out / "eval_figure8.md").is_file()
     figs = sorted(p.name for p in out.iterdir() if p.suffix in (".png", ".svg"))
     assert "learning_curves.png" in figs and "learning_curves.svg" in figs
-    assert sum(n.startswith("path_") for n in figs) == 4 and sum(n.startswith("timeseries_") for n in figs) == 4
+    # baseline, the run and (with --paper) the two released actors, PNG and SVG each
+    assert sum(n.startswith("path_") for n in figs) == 8 and sum(n.startswith("timeseries_") for n in figs) == 8
     assert all((out / n).stat().st_size > 1000 for n in figs)
 
 
@@ -364,7 +368,7 @@ def test_every_flight_crashed_gives_dashes_not_numbers(crash_root):
     row = ev.rows[1]
     assert row.n == 0 and row.n_crashed == 1 and all(math.isnan(v) for v in row.mean.values())
     line = next(line for line in ev.table().splitlines() if line.startswith(row.label))
-    assert "1 of 1" in line and line.count("–") == len(METRIC_KEYS)
+    assert "1 of 1" in line and line.count("–") == 6  # every column of the table's convention
     assert all(v is None for v in ev.to_dict()["rows"][row.label].values())
     assert row.representative() is row.flights[0]  # still shown in the figures, as a crash
 

@@ -99,7 +99,9 @@ def test_report_is_self_contained(report):
     assert not re.search(r"<(script|link|img|iframe)\b[^>]*\b(src|href)\s*=\s*[\"']?(https?:)?//", text, re.I)
     assert "cdn.plot.ly/plotly" not in text.split("<script", 2)[1][:200]
     body = text[text.index("<body>"):]
-    assert body.count("data:image/png;base64,") == 1 + 2 * 3  # curves + (3-D path, time series) x 3 rows
+    # curves + (3-D path, time series) x 5 rows: baseline, two configurations, the two released actors
+    assert body.count("data:image/png;base64,") == 1 + 2 * 5
+    assert "released Mod-EMLP pair" in body and "released Mono-EMLP" in body
     # the tables: baseline first, the configurations in the paper's order, the paper's rows for reference
     body = text[text.index("<h2>Flight test</h2>"):]
     pos = [body.index(lab) for lab in ("Geometric", "Mono-MLP (TD3)", "Mod-EMLP (TD3), n=2", "paper Mod-EMLP")]
