@@ -280,7 +280,9 @@ def _recipe_data(spec: StudySpec, recipe: str, say) -> tuple:
     evaluations = {}
     for traj in TRAJECTORIES:
         say(f"study {recipe}: flying {len(runs)} kept policies on {traj}")
-        evaluations[traj] = evaluate_runs(runs, trajectory=traj, duration=spec.flight_duration)
+        # the paper's convention throughout; the figure-eight also flies the paper authors' released actors
+        evaluations[traj] = evaluate_runs(runs, trajectory=traj, duration=spec.flight_duration,
+                                          released=traj == "figure8")
         evaluations[traj].save(root / "eval", paper=traj == "figure8")
     per_seed, per_run = {}, []
     fig8 = {f.run.path.resolve(): f for row in evaluations["figure8"].policy_rows() for f in row.flights}
@@ -292,7 +294,7 @@ def _recipe_data(spec: StudySpec, recipe: str, say) -> tuple:
             c = r.curve()
             flight = fig8.get(r.path.resolve())
             crashed = flight is None or not flight.counted
-            ex = CRASH_EX_CM if crashed else float(flight.metrics["ex_rmse_cm"])
+            ex = CRASH_EX_CM if crashed else float(flight.metrics["ex_axis_rmse_cm"])
             auc = curve_auc(c.steps, c["benchmark"])
             entry["auc"].append(auc)
             entry["ex_cm"].append(ex)
@@ -427,11 +429,16 @@ def _results_markdown(spec: StudySpec, recipes: dict, figures: list, timings: di
     lines += ["", f"Per run: the benchmark (definitions §8) every {c.get('eval_every')} env steps on "
               f"{c.get('eval_episodes')} evaluation episodes; the run's kept policy (`best/`, the benchmark peak) flies "
               "the flight tests.", ""]
+    fig8 = next(iter(recipes.values()))["tables"]["figure8"]["data"]["rows"]
+    geo = fig8.get("Geometric", {}).get("ex_axis_rmse_cm")
+    rel_pair = fig8.get("released Mod-EMLP pair", {}).get("ex_axis_rmse_cm")
     lines += ["## At a glance", "",
-              "Each cell: best benchmark (mean over seeds) · figure-eight e_x of the kept policies (mean over the "
-              "flights that did not crash) · how many of them crashed on the figure-eight. The geometric controller "
-              "flies it at 0.00 cm; the paper's Mod-EMLP row is "
-              f"{PAPER_SIM_ROWS['paper Mod-EMLP']['ex_rmse_cm']:.2f} cm.", ""]
+              "Each cell: best benchmark (mean over seeds) · figure-eight e_x of the kept policies (the paper's "
+              "convention: mean of the per-axis RMSEs, on the paper authors' curve; mean over the flights that did "
+              "not crash) · how many of them crashed on the figure-eight. The geometric controller flies it at "
+              + ("–" if geo is None else f"{geo:.2f} cm") + "; the paper authors' released Mod-EMLP pair, flown here, at "
+              + ("– (not found)" if rel_pair is None else f"{rel_pair:.2f} cm")
+              + f"; the paper's Mod-EMLP row is {PAPER_SIM_ROWS['paper Mod-EMLP']['ex_axis_rmse_cm']:.2f} cm.", ""]
     for recipe in recipes:
         lines += [f"**{_RECIPE_TITLES[recipe]}**", "", summary_table({"recipes": recipes}, recipe), ""]
     lines += ["## Learning curves", ""]
@@ -460,9 +467,11 @@ def _results_markdown(spec: StudySpec, recipes: dict, figures: list, timings: di
     lines += ["", "mean ± sample standard deviation over seeds; e_x over the flights that did not crash.", ""]
     lines += ["## Flight tests", "",
               "Each run's kept policy, nominal vehicle, motor saturation on, starting at rest on the "
-              "trajectory; the geometric controller flies the same test. The figure-eight table also quotes the "
-              "paper's simulation rows. Cells: mean ± sample standard deviation over the seeds of a configuration; "
-              "e_x, e_v, e_W, e_b1 are RMSEs over the flight. A flight *crashed* when it left the training envelope "
+              "trajectory; the geometric controller flies the same test. The figure-eight table also flies the paper "
+              "authors' released actors (gym-rotor convention) and quotes the paper's simulation rows. Cells: mean ± "
+              "sample standard deviation over the seeds of a configuration, in the paper's convention (e_x, e_v, e_W: "
+              "mean of the three per-axis RMSEs over the flight; e_b1 its RMSE; f the RMS thrust). "
+              "A flight *crashed* when it left the training envelope "
               "(|e_x| 1 m, |e_v| 4 m/s or |e_W| 2π rad/s in any component) or tilted past 90°; every mean is over "
               "the flights that did not crash (– when all crashed).", ""]
     for recipe, d in recipes.items():
@@ -489,7 +498,7 @@ def _results_markdown(spec: StudySpec, recipes: dict, figures: list, timings: di
     lines += ["", "## Verdict", ""]
     for claim in dict.fromkeys(c for c, _, _ in CLAIMS):
         lines += [_verdict_sentence(claim, by_claim.get(claim, [])), ""]
-    paper = PAPER_SIM_ROWS["paper Mod-EMLP"]["ex_rmse_cm"]
+    paper = PAPER_SIM_ROWS["paper Mod-EMLP"]["ex_axis_rmse_cm"]
     lines += [f"For scale: the paper's Mod-EMLP figure-eight row is {paper:.2f} cm; its grid trained far longer "
               "(see the per-recipe budgets above).", ""]
     lines += ["## Regenerate", "", "```", command, "```", "",
