@@ -95,6 +95,7 @@ def _run_train(args) -> int:
         if args.fly:
             from ..algos.trainer import BEST_DIR
             from ..evaluation import format_metrics_table
+            from ..evaluation.metrics import METRIC_CONVENTIONS
             from ..evaluation.policy import compare_with_geometric
 
             best = Path(res.run_dir) / BEST_DIR
@@ -102,6 +103,7 @@ def _run_train(args) -> int:
             print(f"flight test {args.fly} (best policy, {best}; +ff: with the reference feed-forward, "
                   "docs/definitions.md §9):")
             print(format_metrics_table(rows, style="plain"))
+            print(f"  ({METRIC_CONVENTIONS['paper']}; docs/definitions.md §8)")
             if args.demo:
                 _print_flight_suite(best)
     return 0
@@ -115,7 +117,8 @@ def _print_flight_suite(policy_dir) -> None:
 
     modes = {label: fly_suite(PolicyController.from_run(policy_dir, feedforward=ff), FLIGHT_TESTS)
              for label, ff in (("network alone", False), ("+ff", True))}
-    print("named flight tests (best policy): e_x RMSE [cm] / e_Omega RMSE [deg/s]")
+    print("named flight tests (best policy), the paper's convention (mean of the per-axis RMSEs): "
+          "e_x [cm] / e_Omega [deg/s]")
     print(f"  {'test':10s}" + "".join(f"  {label:>28s}" for label in modes))
     for i, test in enumerate(FLIGHT_TESTS):
         cells = []
@@ -123,7 +126,7 @@ def _print_flight_suite(policy_dir) -> None:
             r = results[i]
             m = r.metrics
             cells.append(f"CRASHED at {r.crash_time_s:.2f} s" if r.crashed
-                         else f"{m['ex_rmse_cm']:7.2f} / {m['eW_rmse_degs']:6.2f}  no crash")
+                         else f"{m['ex_axis_rmse_cm']:7.2f} / {m['eW_axis_rmse_degs']:6.2f}  no crash")
         print(f"  {test.label:10s}" + "".join(f"  {c:>28s}" for c in cells))
     print("  crashed: " + ", ".join(f"{sum(r.crashed for r in results)} of {len(results)} {label}"
                                     for label, results in modes.items()))

@@ -53,8 +53,10 @@ GENERALISATION_TESTS = (
 """Trajectories and parameters that a stabilise-trained policy never trained on."""
 
 FIGURE8_TARGET = {"ex_rmse_cm": 7.5, "eW_rmse_degs": 20.0}
-"""The quick recipe's bar on the default figure-eight: the paper's Mod-EMLP simulation row (7.54 cm)
-and body rates that do not chatter (the geometric controller needs 13.5 deg/s on this curve)."""
+"""Issue 9's bar on the default figure-eight, in equirotor's norm convention: 7.5 cm and body rates
+that do not chatter. It is not the paper's row, which is in the paper's convention
+(:data:`~equirotor.evaluation.metrics.PAPER_SIM_ROWS`, definitions §8); it was set on the earlier
+figure-eight, and on the authors' curve the geometric controller needs 12.4 deg/s by this measure."""
 
 
 @dataclass

@@ -295,3 +295,14 @@ def test_constructors_enforce_the_table_ranges():
         TR.Hover(yaw_rate=20.0)  # deg/s given as rad/s
     with pytest.raises(ValueError, match="laps"):
         TR.Figure8(laps=True)
+
+
+def test_word_parameters_parse_and_reject():
+    params = TR.parse_trajectory_params("figure8", [("ramp", " smoothstep "), ("altitude_profile", "climb"),
+                                                    ("ramp_time", "3"), ("altitude", "0.6")])
+    assert params == {"ramp": "smoothstep", "altitude_profile": "climb", "ramp_time": 3.0, "altitude": 0.6}
+    traj = get_trajectory("figure8", **params)
+    assert traj.params()["ramp"] == "smoothstep" and traj.duration == pytest.approx(30.0)
+    with pytest.raises(ValueError, match=r"ramp must be one of \{exp, smoothstep\}, got 'linear'"):
+        TR.parse_trajectory_params("figure8", [("ramp", "linear")])
+    assert "ramp in {exp, smoothstep} (default exp)" in TR.describe_parameters("figure8")

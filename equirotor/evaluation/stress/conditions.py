@@ -217,7 +217,7 @@ class StressConfig:
             defaults), checked against :data:`equirotor.tasks.trajectories.PARAMETERS`; stored as
             sorted (name, value) pairs.
         duration: episode length [s] > 0; None: the trajectory's natural duration (5 s, the evaluation episode of
-            definitions §6, for "stabilise"; 30 s for "figure8"), else 5 s.
+            definitions §6, for "stabilise"; 27 s for "figure8"), else 5 s.
         dt: control and integration step [s] > 0 (definitions §2: 0.005, the policies' training step).
         saturate: motor saturation (definitions §2: default True).
         seed: integer >= 0; seeds the base episodes, parameter draws, realism noise and stochastic
