@@ -34,7 +34,9 @@ counters and the global torch RNG. A run that is interrupted (or ends between tw
 resumes from its last boundary checkpoint: eval.csv rows after it are dropped and recomputed (the
 same values), TensorBoard purges the steps after it. Schedules depend on env steps and the config's
 ``schedule_steps`` only, never on ``total_steps``, so ``resume(run, total_steps=T)`` equals a run
-launched with T.
+launched with T. A checkpoint that is truncated, not a torch file or lacks what a resume needs raises
+:class:`CheckpointError` (a ValueError: ``equirotor train --resume`` exits with 2) naming the file and
+which of best/, last/ and eval.csv are intact.
 """
 from __future__ import annotations
 
@@ -58,7 +60,7 @@ from .benchmark import evaluate_benchmark, make_eval_env
 from .config import ConfigError, TrainConfig, config_from_dict
 
 __all__ = ["Trainer", "TrainResult", "train", "resume", "train_seeds", "parse_seeds", "segment_seed",
-           "load_checkpoint", "default_run_dir", "finished_steps", "CHECKPOINT", "EVAL_CSV", "BEST_DIR"]
+           "load_checkpoint", "CheckpointError", "default_run_dir", "finished_steps", "CHECKPOINT", "EVAL_CSV", "BEST_DIR"]
 
 # the run directory's names (equirotor.rundir), kept here for older imports
 BEST_DIR = KEPT_DIR
@@ -75,11 +77,66 @@ def default_run_dir(config: TrainConfig, root: str | os.PathLike = "runs") -> Pa
     return Path(root) / f"{config.run_name}-{stamp}"
 
 
+class CheckpointError(ValueError):
+    """A run's checkpoint.pt cannot be resumed from (truncated, not a torch file, or without what a
+    resume needs); the message names the file and says which of the run's other files are intact."""
+
+
+#: what a checkpoint holds (:meth:`Trainer._checkpoint`); a file without one of them cannot be resumed from
+CHECKPOINT_KEYS = ("version", "config", "env_steps", "next_eval", "wall_s", "last_benchmark", "best_benchmark",
+                   "eval_rows", "timing_rows", "best", "torch_global_rng", "algo")
+
+
+def _intact(run_dir: Path) -> str:
+    """Which of the run's result files are there (best/, last/, eval.csv), for a damaged checkpoint's message."""
+    parts = []
+    for name, what in ((KEPT_DIR, "the best policy so far"), (LAST_DIR, "the latest policy")):
+        d = run_dir / name
+        files = sorted(f.name for f in d.glob("actor_*.pt")) if d.is_dir() else []
+        parts.append(f"{name}/ ({what}) {'present: ' + ', '.join(files) if files else 'missing'}")
+    csv_path = run_dir / EVAL_CSV
+    if csv_path.is_file():
+        with csv_path.open() as fh:
+            rows = max(sum(1 for line in fh if line.strip()) - 1, 0)
+        parts.append(f"{EVAL_CSV} (the learning curve) present, {rows} row(s)")
+    else:
+        parts.append(f"{EVAL_CSV} (the learning curve) missing")
+    return "; ".join(parts)
+
+
+def _checkpoint_error(run_dir, reason: str) -> CheckpointError:
+    """The :class:`CheckpointError` of ``run_dir``'s damaged checkpoint: ``reason``, what is intact, what to do."""
+    run_dir = Path(run_dir)
+    kept = next((run_dir / d for d in (KEPT_DIR, LAST_DIR) if any((run_dir / d).glob("actor_*.pt"))), None)
+    keep = (f"the policies there can still be flown or evaluated (e.g. equirotor fly --policy {kept})" if kept
+            else "no policy folder is intact")
+    return CheckpointError(
+        f"{run_dir / CHECKPOINT} is damaged and cannot be resumed from ({reason}). Intact in {run_dir}: "
+        f"{_intact(run_dir)}. A run cannot continue from a corrupt checkpoint, with or without --steps; {keep}, "
+        "and further training needs a fresh run in another directory (equirotor train --out NEW_RUN_DIR ...)")
+
+
 def load_checkpoint(run_dir) -> dict:
+    """The checkpoint of ``run_dir`` (``torch.load(weights_only=True)``). Raises FileNotFoundError
+    without one, and :class:`CheckpointError` (a ValueError) for one that is truncated, not a torch file,
+    or lacks what a resume needs (:data:`CHECKPOINT_KEYS`)."""
     path = Path(run_dir) / CHECKPOINT
     if not path.exists():
         raise FileNotFoundError(f"no {CHECKPOINT} in {run_dir}; is it a training run directory?")
-    return torch.load(path, weights_only=True, map_location="cpu")
+    try:
+        ck = torch.load(path, weights_only=True, map_location="cpu")
+    except Exception as e:  # noqa: BLE001 -- truncated zip, garbage bytes, foreign pickles: all unreadable
+        first = " ".join(str(e).split()).split(". ")[0][:160]  # torch's first sentence; its advice does not apply
+        raise _checkpoint_error(run_dir, f"torch.load fails, the file is truncated or not a torch file: "
+                               f"{type(e).__name__}: {first}") from None
+    if not isinstance(ck, dict):
+        raise _checkpoint_error(run_dir, f"it holds a {type(ck).__name__}, not a checkpoint dict")
+    missing = [k for k in CHECKPOINT_KEYS if k not in ck]
+    if missing:
+        raise _checkpoint_error(run_dir, f"it lacks {missing}")
+    if not isinstance(ck["config"], dict) or not isinstance(ck["algo"], dict):
+        raise _checkpoint_error(run_dir, "its config or algo entry is not a dict")
+    return ck
 
 
 @dataclass
@@ -167,15 +224,21 @@ class Trainer:
     def _load(self, ck: dict) -> None:
         if ck.get("version") != CHECKPOINT_VERSION:
             raise ValueError(f"checkpoint version {ck.get('version')} is not supported (expected {CHECKPOINT_VERSION})")
-        self.algo.load_state_dict(ck["algo"])
-        self.env_steps = int(ck["env_steps"])
-        self.next_eval = int(ck["next_eval"])
-        self.wall_offset = float(ck["wall_s"])
-        self.last_benchmark = float(ck["last_benchmark"])
-        self.best_benchmark = float(ck["best_benchmark"])
-        self._keep_rows = (int(ck["eval_rows"]), int(ck["timing_rows"]))
-        self._best = ck["best"]
-        torch.set_rng_state(ck["torch_global_rng"])
+        try:
+            self.algo.load_state_dict(ck["algo"])
+            self.env_steps = int(ck["env_steps"])
+            self.next_eval = int(ck["next_eval"])
+            self.wall_offset = float(ck["wall_s"])
+            self.last_benchmark = float(ck["last_benchmark"])
+            self.best_benchmark = float(ck["best_benchmark"])
+            self._keep_rows = (int(ck["eval_rows"]), int(ck["timing_rows"]))
+            self._best = ck["best"]
+            torch.set_rng_state(ck["torch_global_rng"])
+        except (KeyError, IndexError, TypeError, ValueError, RuntimeError, AttributeError) as e:
+            # entries of the wrong type or shape for this run's algorithm and networks
+            reason = " ".join(str(e).split())[:200]
+            raise _checkpoint_error(self.run_dir, f"its contents do not fit the run's config: {type(e).__name__}: "
+                                   f"{reason}") from None
         if self.env_steps % self.segment_steps:
             raise ValueError(f"checkpoint at env step {self.env_steps} is not on a segment boundary "
                              f"(segment = {self.segment_steps} env steps)")

@@ -5,7 +5,10 @@ import argparse
 import sys
 from pathlib import Path
 
-from .common import _add_feedforward_argument, _add_param_argument, _trajectory, _trajectory_params
+from .common import (
+    _add_actors_arguments, _add_feedforward_argument, _add_param_argument, _foreign_rows, _trajectory, _trajectory_params,
+)
+
 
 def add_stress_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
@@ -17,11 +20,12 @@ def add_stress_parser(subparsers) -> argparse.ArgumentParser:
         "impulses; +-20 %% parameter errors; large heading errors; the episodes rotated about e3) and "
         "print per condition how many episodes crashed (left the bounds of docs/definitions.md §6 or tilted past 90 deg), the "
         "success rate and the e_x / e_b1 RMSE over the episodes that did not crash, "
-        "with the spread over rotations (~0 for exactly equivariant controllers). Use --list-conditions "
-        "for the magnitudes.",
+        "with the spread over rotations (~0 for exactly equivariant controllers). --actors adds actors exported "
+        "elsewhere (e.g. the paper authors' released ones) as rows flown through the same episodes. Use "
+        "--list-conditions for the magnitudes.",
     )
     p.add_argument("run_dirs", nargs="*", type=Path, metavar="RUN_DIR",
-                   help="training run directories (actor_<agent>.pt/.json); none: the baseline only")
+                   help="training run directories (actor_<agent>.pt/.json); none: the baseline (and --actors) only")
     p.add_argument("--episodes", type=int, default=10, metavar="N",
                    help="episodes per condition, flown as one batch of N vehicles (default: 10)")
     p.add_argument("--trajectory", default="stabilise",
@@ -37,6 +41,7 @@ def add_stress_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--no-saturate", action="store_true", help="no motor saturation (reference-code behaviour)")
     p.add_argument("--json", action="store_true", help="print only one JSON object with every result")
     _add_feedforward_argument(p)
+    _add_actors_arguments(p, repeat=True)
     p.add_argument("--list-conditions", action="store_true", help="list the conditions and their magnitudes, then exit")
     p.set_defaults(func=_run_stress)
     return p
@@ -60,8 +65,9 @@ def _run_stress(args) -> int:
     config = StressConfig(episodes=args.episodes, trajectory=args.trajectory, duration=args.duration,
                           saturate=not args.no_saturate, seed=args.seed,
                           trajectory_params=tuple(_trajectory_params(args).items()))
+    foreign = _foreign_rows(args)  # a bad --actors file fails before anything is flown
     progress = (lambda line: print(line, file=sys.stderr, flush=True)) if sys.stderr.isatty() else None
     report = stress_runs(args.run_dirs, config, conditions=args.conditions, baseline=baseline, progress=progress,
-                         feedforward=args.feedforward)
+                         feedforward=args.feedforward, foreign=foreign)
     print(report.to_json() if args.json else report.format_table())
     return 0

@@ -142,3 +142,73 @@ def test_parse_seeds():
     for bad in ("", "a", "3-1", "1,1", "-2"):
         with pytest.raises(ValueError, match="--seeds"):
             parse_seeds(bad)
+
+
+# ---- a damaged checkpoint (issue 23 item 5) -------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """One segment of a tiny run: checkpoint.pt, best/, last/ and eval.csv (rows at 0 and 400)."""
+    out = tmp_path_factory.mktemp("tiny") / "run"
+    train(cfg(400), out=out, progress=False)
+    return out
+
+
+def _damage(run, tmp_path, how):
+    import shutil
+
+    copy = tmp_path / "run"
+    shutil.copytree(run, copy)
+    path = copy / CHECKPOINT
+    if how == "truncated":
+        data = path.read_bytes()
+        path.write_bytes(data[: len(data) // 2])
+    elif how == "garbage":
+        path.write_bytes(b"\x00not a checkpoint\xff" * 64)
+    elif how == "missing-keys":
+        torch.save({"version": 1, "env_steps": 400}, path)
+    elif how == "not-a-dict":
+        torch.save([1, 2, 3], path)
+    elif how == "wrong-algo":
+        ck = torch.load(path, weights_only=True)
+        ck["algo"] = {"algo": "td3"}
+        torch.save(ck, path)
+    return copy
+
+
+@pytest.mark.parametrize("how", ["truncated", "garbage", "missing-keys", "not-a-dict", "wrong-algo"])
+def test_a_damaged_checkpoint_gives_a_clear_error(tiny_run, tmp_path, capsys, how):
+    from equirotor.algos.trainer import CheckpointError
+    from equirotor.cli import main
+
+    run = _damage(tiny_run, tmp_path, how)
+    before = (run / "eval.csv").read_text()
+    with pytest.raises(CheckpointError) as err:
+        resume(run, progress=False)
+    assert isinstance(err.value, ValueError)
+    msg = str(err.value)
+    assert str(run / CHECKPOINT) in msg and "Traceback" not in msg
+    assert "best/ (the best policy so far) present: actor_trans.pt, actor_yaw.pt" in msg
+    assert "last/ (the latest policy) present" in msg and "eval.csv (the learning curve) present, 2 row(s)" in msg
+    assert "--steps" in msg and "fresh run" in msg
+    capsys.readouterr()
+    assert main(["train", "--resume", str(run), "--no-progress"]) == 2
+    cli = capsys.readouterr().err
+    assert cli.startswith("equirotor train: error: ") and "checkpoint.pt" in cli and "Traceback" not in cli
+    assert "best/" in cli and "last/" in cli and "eval.csv" in cli
+    assert (run / "eval.csv").read_text() == before  # nothing of the run was touched
+
+
+def test_a_damaged_checkpoint_says_what_is_missing(tiny_run, tmp_path):
+    import shutil
+
+    from equirotor.algos.trainer import CheckpointError
+
+    run = _damage(tiny_run, tmp_path, "garbage")
+    shutil.rmtree(run / "best")
+    (run / "eval.csv").unlink()
+    with pytest.raises(CheckpointError, match="torch.load fails") as err:
+        load_checkpoint(run)
+    msg = str(err.value)
+    assert "best/ (the best policy so far) missing" in msg and "eval.csv (the learning curve) missing" in msg
+    assert "last/ (the latest policy) present" in msg and f"fly --policy {run / 'last'}" in msg

@@ -407,3 +407,70 @@ def test_stress_cli_with_trajectory_params(capsys):
         assert all(n in err for n in needles) and "Traceback" not in err, err
     with pytest.raises(ValueError, match="radius"):
         StressConfig(trajectory="circle", trajectory_params={"radius": -1.0})
+
+
+# ---- foreign actors (equirotor stress --actors) --------------------------------------------------------
+
+def _released_mod_pair():
+    from equirotor.evaluation.released import released_dir
+
+    folder = released_dir()
+    if folder is None:
+        pytest.skip("the paper authors' released actors are not available (set $EQUIROTOR_RELEASED)")
+    files = [folder / "MODUL_agent0.pt", folder / "MODUL_agent1.pt"]
+    if not all(f.is_file() for f in files):
+        pytest.skip(f"the released Mod pair is not in {folder}")
+    return files
+
+
+def test_foreign_actors_are_stressed_beside_the_baseline(tmp_path, capsys):
+    from equirotor.cli import main
+    from equirotor.evaluation.foreign import ForeignController
+
+    a, b = _released_mod_pair()
+    conds = "nominal,sensor_noise,mass_error,rot90"
+    argv = ["stress", "--actors", str(a), str(b), "--convention", "gym-rotor", "--conditions", conds,
+            "--episodes", "2", "--duration", "0.5"]
+    assert main(argv + ["--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    label = "gym-rotor Mod pair (MODUL_agent0+MODUL_agent1)"
+    assert d["controllers"] == ["geometric", label]
+    rows = {r["condition"]: r for r in d["results"] if r["controller"] == label}
+    assert set(rows) == set(conds.split(",")) and all(r["episodes"] == 2 for r in rows.values())
+    assert "gym-rotor convention" in d["notes"][label] and "every condition applies" in d["notes"][label]
+    assert [s["controller"] for s in d["rotation"]] == ["geometric", label]
+    # the library call flies the same episodes: the same numbers
+    ctrl = ForeignController.from_files([a, b], "gym-rotor")
+    rep = stress_runs([], StressConfig(episodes=2, duration=0.5), conditions=conds, foreign=[ctrl])
+    for c in conds.split(","):
+        assert rep.result(label, c).as_dict() == rows[c]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert label in out and "notes:" in out and "unchecked" in out
+    # the same files from two folders: two rows, told apart by their folders; one group twice is refused
+    other = tmp_path / "copy"
+    other.mkdir()
+    for f in (a, b):
+        shutil.copy(f, other / f.name)
+    again = ForeignController.from_files([other / a.name, other / b.name], "gym-rotor")
+    rep = stress_runs([], SMALL, conditions="nominal", baseline=None, foreign=[ctrl, again])
+    assert rep.controllers == (label, f"{label} [copy]")
+    with pytest.raises(ValueError, match="given twice"):
+        stress_runs([], SMALL, conditions="nominal", foreign=[ctrl, again, again])
+    with pytest.raises(ValueError, match="callable"):
+        stress_runs([], SMALL, conditions="nominal", foreign=["not a controller object"])
+
+
+def test_bad_actor_files_give_clear_errors(tmp_path, capsys):
+    from equirotor.cli import main
+
+    missing = tmp_path / "nope.pt"
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"\x00 not an actor \xff" * 16)
+    for files in ([missing], [garbage], [garbage, missing]):
+        capsys.readouterr()
+        argv = ["stress", "--actors", *map(str, files), "--conditions", "nominal", "--episodes", "1", "--duration", "0.1"]
+        assert main(argv) == 2, files
+        err = capsys.readouterr().err
+        assert err.startswith("equirotor stress: error: --actors") and "Traceback" not in err, err
+        assert str(missing if missing in files else garbage) in err, err  # existence is checked first

@@ -4,6 +4,8 @@ under realism options, parameter errors, and rotated initial conditions and head
     report = stress_runs(["runs/mono-emlp-td3-s0", "runs/mono-mlp-td3-s0"], StressConfig(episodes=20))
     print(report.format_table())          # success rate and RMSE per condition per controller
     report.to_dict()                      # the same for machines (``equirotor stress --json``)
+    stress_runs([], foreign=[ForeignController.from_files(["MODUL_agent0.pt", "MODUL_agent1.pt"], "gym-rotor")])
+                                          # actors exported elsewhere (``equirotor stress --actors A B``)
 
 Every controller flies the *same* episodes of every condition (common random numbers): one base
 set of ``episodes`` initial states drawn from the evaluation distribution of definitions §6 (x ~ U(+-0.4 m)^3
@@ -11,12 +13,16 @@ about the trajectory's start point x_d(0), at rest, level, yaw ~ U(+-pi), desire
 psi_d = yaw + U(+-25 deg)), transformed per condition. All episodes of a condition run as one batch of
 vehicles, and conditions with the same realism options share one batch.
 
-Simulation path (:func:`simulate`; identical for policies and the baseline, so both see the same
-noisy, delayed measurements and lagged motors). The vehicles fly through the environments' plant
+Simulation path (:func:`simulate`; identical for policies, foreign controllers
+(:class:`~equirotor.evaluation.foreign.ForeignController`) and the baseline, so all see the same noisy,
+delayed measurements and lagged motors: no condition acts inside a policy, so each applies to a foreign
+controller as it does to a run's policy; only its training step goes unchecked, which the report's notes
+say). The vehicles fly through the environments' plant
 (:class:`~equirotor.dynamics.plant.Plant`: the true state and the realism models of
 :mod:`equirotor.dynamics.realism`, in the same order), per step of dt:
 
-    f, M   = controller(measured_state, ref_k, dt)           (policies build their own observations)
+    f, M   = controller(measured_state, ref_k, dt)           (policies and foreign actors build their own
+                                                             observations and integrals from it)
     plant.step(f, M): action latency -> mixer -> clip to [T_min, T_max] (saturate) -> first-order
            motor lag -> wrench of T;  wind / gusts / impulses;  RK4 step of the true vehicle (with drag)
     errors of the true state against ref_{k+1}  -> RMSE sums, crash test (crashed vehicles held)
@@ -70,7 +76,7 @@ controller. The condition gets the nominal plant and no realism, so its episodes
 Modules: :mod:`.conditions` the condition grid and :class:`StressConfig`; :mod:`.simulate` the batched
 flight through the plant; :mod:`.episodes` the episodes of each condition; :mod:`.report` results, tables
 and JSON; :mod:`.runner` :func:`run_stress`; :mod:`.runs` policies of training run directories
-(:func:`stress_runs`).
+and foreign controllers beside them (:func:`stress_runs`).
 """
 from .conditions import (
     CONDITIONS, KINDS, PARAM_DRAWS, PARAM_ERROR, PARAM_FIELDS, ROTATION_ANGLES_DEG, Condition, StressConfig,

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -71,12 +71,15 @@ class StressReport:
         conditions: the conditions, in table order.
         controllers: controller names, in table order (the baseline first when present).
         results: {(controller, condition): ConditionResult}.
+        notes: {controller: one line} on how a row was flown where it differs from a policy of a run
+            directory (foreign controllers: :func:`~.runs.stress_runs`); printed under the table.
     """
 
     config: StressConfig
     conditions: tuple
     controllers: tuple
     results: dict
+    notes: dict = field(default_factory=dict)
 
     def result(self, controller: str, condition: str) -> ConditionResult:
         try:
@@ -125,6 +128,7 @@ class StressReport:
             "controllers": list(self.controllers),
             "results": [self.results[(a, c.name)].as_dict() for c in self.conditions for a in self.controllers],
             "rotation": self.rotation_summary(),
+            "notes": dict(self.notes),
         }
 
     def to_json(self, **kw) -> str:
@@ -172,6 +176,9 @@ class StressReport:
                 lines.append(f"{s['controller']:<{w}}  {'':<16}{vals}  {_num(nan(s['spread_ex_cm']), 11, '.2e')}  "
                              f"{_num(nan(s['spread_eb1_deg']), 17, '.2e')}  {_num(nan(s['rel_spread']), 11, '.1e')}  "
                              f"{100 * min(s['success_rate']):>10.1f}%")
+        if self.notes:
+            lines += ["", "notes:"]
+            lines += [f"  {a}: {self.notes[a]}" for a in self.controllers if a in self.notes]
         if legend:
             lines += ["", "conditions:"]
             lines += [f"  {c.name:<{wc}}  {c.description}" for c in self.conditions]
