@@ -206,3 +206,53 @@ def test_demo_suite_shows_both_modes_and_their_crashes(tmp_path, capsys, monkeyp
     for row in rows.values():
         assert row.count("CRASHED at") == 1 and row.rstrip().endswith("no crash")
     assert lines[7].strip() == "crashed: 5 of 5 network alone, 0 of 5 +ff"
+
+
+# -- the paper's yardstick on the command line (issue 22) ---------------------------------------------
+from equirotor.evaluation.released import released_dir  # noqa: E402
+
+RELEASED = released_dir()
+needs_released = pytest.mark.skipif(RELEASED is None, reason="the paper authors' released actors are not found")
+
+
+def test_json_carries_both_conventions(tmp_path, capsys):
+    assert main(["fly", "--trajectory", "figure8", "--duration", "2", "--out", str(tmp_path / "f.npz"), "--json"]) == 0
+    m = json.loads(capsys.readouterr().out)
+    for key in ("ex_axis_rmse_cm", "ev_axis_rmse_cms", "eW_axis_rmse_degs", "f_rms_N", "eb1_rmse_deg", "M3_absmax_Nm",
+                "ex_rmse_cm", "ev_rmse_cms", "eW_rmse_degs", "f_mean_N"):
+        assert isinstance(m[key], float), key
+
+
+def test_metric_chooses_the_table_and_says_which(tmp_path, capsys):
+    base = ["fly", "--trajectory", "hover", "--duration", "0.5", "--out", str(tmp_path / "f.npz")]
+    assert main(base) == 0
+    paper = capsys.readouterr().out
+    assert "paper's convention" in paper and "e_x (cm)" in paper and "|e_x|" not in paper
+    assert main(base + ["--metric", "norm"]) == 0
+    norm = capsys.readouterr().out
+    assert "norm convention" in norm and "|e_x| (cm)" in norm
+    assert main(base + ["--metric", "norm", "--paper"]) == 2
+    assert "paper's convention" in capsys.readouterr().err
+
+
+@needs_released
+def test_fly_actors_under_the_gym_rotor_convention(tmp_path, capsys):
+    pair = [str(RELEASED / "MODUL_agent0.pt"), str(RELEASED / "MODUL_agent1.pt")]
+    assert main(["fly", "--actors", *pair, "--convention", "gym-rotor", "--trajectory", "hover", "--duration", "1",
+                 "--out", str(tmp_path / "f.npz")]) == 0
+    text = capsys.readouterr().out
+    assert "gym-rotor Mod pair" in text and "geometric" in text  # the baseline beside it
+    rc = main(["fly", "--actors", pair[1], "--convention", "gym-rotor", "--trajectory", "hover", "--duration", "1"])
+    assert rc == 2 and "MODUL_agent1.pt" in capsys.readouterr().err  # a yaw actor is no monolithic one
+    assert main(["fly", "--actors", *pair, "--convention", "px4", "--duration", "1"]) == 2
+    assert "px4" in capsys.readouterr().err
+    assert main(["fly", "--actors", str(tmp_path / "nope.pt")]) == 2
+    assert "nope.pt" in capsys.readouterr().err
+
+
+@needs_released
+def test_evaluate_actors_add_a_row(tmp_path, capsys):
+    pair = [str(RELEASED / "MODUL_agent0.pt"), str(RELEASED / "MODUL_agent1.pt")]
+    assert main(["evaluate", "--actors", *pair, "--trajectory", "hover", "--duration", "0.5", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "gym-rotor Mod pair" in out and "Geometric" in out
