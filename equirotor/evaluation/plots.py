@@ -13,6 +13,9 @@ smoothed seeds, the band mean +- 2 sigma with sigma the sample standard deviatio
 smoothed seeds (no band for a single seed). Seeds are aggregated on the steps all of them evaluated
 at; if they share fewer than two, each smoothed seed is linearly interpolated onto the union of
 their steps inside the range every seed covers. Every learning-curve figure says so in its title.
+The paper's peaks (:data:`equirotor.evaluation.curves.PAPER_PEAKS`) can be marked on a panel
+(:func:`draw_paper_peaks`): a dashed line at each framework's peak and a star where the paper
+reaches it, in the framework's colour.
 
 Flight figures show the logged samples as they are (200 Hz, no smoothing, no decimation). The
 inertial frame has e3 pointing down, so altitude is plotted as -z.
@@ -31,13 +34,15 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 
 from .flightlog import FlightLog
-from .runs import ALGO_LABELS, ALGO_ORDER, EvalCurve, RunGroup
+from .runs import ALGO_LABELS, ALGO_ORDER, EvalCurve, RunGroup, framework_colour
 
 __all__ = [
     "EMA_WEIGHT", "BAND_SIGMA", "CURVE_COLUMNS", "CurveStats", "ema", "aggregate_curves", "group_curve_stats",
-    "learning_curves_figure", "draw_learning_curves", "plot_learning_curves", "flight_path_figure", "plot_flight_path_3d",
+    "learning_curves_figure", "draw_learning_curves", "draw_paper_peaks", "PEAK_GID",
+    "plot_learning_curves", "flight_path_figure", "plot_flight_path_3d",
     "time_series_figure", "plot_time_series", "save_figure", "figure_png_base64", "smoothing_caption",
 ]
 
@@ -138,29 +143,78 @@ def group_curve_stats(groups, column: str = "return_mean", weight: float = EMA_W
     return out
 
 
-def draw_learning_curves(ax, stats, sigma: float = BAND_SIGMA, title: str | None = None) -> None:
+def draw_learning_curves(ax, stats, sigma: float = BAND_SIGMA, title: str | None = None, ls: str | None = None,
+                         start: dict | None = None, suffix: str = "", legend: bool = True) -> None:
     """Draw ``stats`` ([(RunGroup, CurveStats)]) on one matplotlib Axes: a line (+ band) per
-    framework in the paper's colours, dashed for DTDE; the legend gives each line's seed count."""
+    framework in the paper's colours, dashed for DTDE; the legend gives each line's seed count.
+
+    ls: one line style for every line (e.g. "--" for runs continued past their budget); start:
+    {framework label: env step} from which on that framework's curve is drawn (its earlier part left
+    out); suffix: appended to each legend label; legend: draw the legend."""
     for g, s in stats:
         colour = g.colour
-        ls = "--" if g.framework_label.endswith("-DTDE") else "-"
+        style = ls if ls is not None else "--" if g.framework_label.endswith("-DTDE") else "-"
+        keep = np.ones(len(s.steps), dtype=bool)
+        if start and g.framework_label in start:
+            keep = s.steps >= start[g.framework_label]
+            if not keep.any():
+                continue
+        steps, mean, std = s.steps[keep], s.mean[keep], s.std[keep]
         band = "" if s.n > 1 else ", no band"
-        ax.plot(s.steps, s.mean, color=colour, ls=ls, lw=1.6, label=f"{g.framework_label} (n={s.n}{band})")
+        ax.plot(steps, mean, color=colour, ls=style, lw=1.6, label=f"{g.framework_label} (n={s.n}{band}){suffix}")
         if s.n > 1:
-            ax.fill_between(s.steps, s.mean - sigma * s.std, s.mean + sigma * s.std, color=colour, alpha=0.2, lw=0)
+            ax.fill_between(steps, mean - sigma * std, mean + sigma * std, color=colour, alpha=0.2 if ls is None else 0.1,
+                            lw=0)
     if title is not None:
         ax.set_title(title)
     ax.set_xlabel("environment steps (vehicle-steps)")
     ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 3))
     ax.grid(alpha=0.3)
-    ax.legend(loc="lower right", fontsize=8)
+    if legend:
+        ax.legend(loc="lower right", fontsize=8)
+
+
+PEAK_GID = "paper-peak:"
+"""gid prefix of the markers :func:`draw_paper_peaks` draws ("paper-peak:Mod-EMLP")."""
+
+
+def draw_paper_peaks(ax, peaks: dict, x_right: float | None = None, frameworks=None) -> list:
+    """Mark the paper's peak of each framework on ``ax``: a thin dashed horizontal line at the peak
+    and a star at (env steps, peak), both in the framework's colour; ``peaks``: {framework label:
+    (peak, env steps)} (a row of :data:`equirotor.evaluation.curves.PAPER_PEAKS`).
+
+    x_right: the right end of the data on the axis; a peak the paper reaches later is marked by a
+    triangle pointing right at (x_right, peak) instead, so that a short run's axis is not stretched
+    to the paper's horizon. frameworks: the labels to mark (default all of ``peaks``). Returns one
+    (framework, x, peak, clipped) per marker; each marker's gid is :data:`PEAK_GID` + framework."""
+    out = []
+    for fw, (peak, at) in peaks.items():
+        if frameworks is not None and fw not in frameworks:
+            continue
+        colour = framework_colour(fw)
+        clipped = x_right is not None and at > x_right
+        x = float(x_right) if clipped else float(at)
+        ax.axhline(peak, color=colour, ls="--", lw=0.8, alpha=0.6, zorder=1)
+        ax.plot([x], [peak], ls="none", marker=">" if clipped else "*", ms=9 if clipped else 11, color=colour,
+                markeredgecolor="black", markeredgewidth=0.6, zorder=5, label="_nolegend_", gid=PEAK_GID + fw,
+                clip_on=False)
+        out.append((fw, x, float(peak), bool(clipped)))
+    if out and ax.get_legend() is not None:  # one legend entry says what the marks are
+        handles, labels = ax.get_legend_handles_labels()
+        handles.append(Line2D([], [], color="gray", ls="--", lw=0.8, marker="*", ms=9, markeredgecolor="black",
+                              markeredgewidth=0.6))
+        labels.append("paper's peak (Fig. 5; ▶: reached later)")
+        ax.legend(handles, labels, loc="lower right", fontsize=8)
+    return out
 
 
 def learning_curves_figure(stats, column: str = "return_mean", weight: float = EMA_WEIGHT,
-                           sigma: float = BAND_SIGMA) -> Figure:
+                           sigma: float = BAND_SIGMA, peaks: dict | None = None) -> Figure:
     """One panel per algorithm, one line (+ band) per framework in the paper's colours.
 
-    ``stats``: [(RunGroup, CurveStats)] as :func:`group_curve_stats` returns.
+    ``stats``: [(RunGroup, CurveStats)] as :func:`group_curve_stats` returns. ``peaks``: {algo:
+    {framework: (peak, env steps)}} (:data:`equirotor.evaluation.curves.PAPER_PEAKS`) to mark on each
+    panel the frameworks it shows (:func:`draw_paper_peaks`); only meaningful for the benchmark column.
     """
     stats = list(stats)
     if not stats:
@@ -169,8 +223,11 @@ def learning_curves_figure(stats, column: str = "return_mean", weight: float = E
     fig = Figure(figsize=(5.2 * len(algos), 4.2), layout="constrained")
     axes = fig.subplots(1, len(algos), sharey=True, squeeze=False)[0]
     for ax, algo in zip(axes, algos):
-        draw_learning_curves(ax, [(g, s) for g, s in stats if g.algo == algo], sigma,
-                             title=ALGO_LABELS.get(algo, algo.upper()))
+        mine = [(g, s) for g, s in stats if g.algo == algo]
+        draw_learning_curves(ax, mine, sigma, title=ALGO_LABELS.get(algo, algo.upper()))
+        if peaks and peaks.get(algo):
+            draw_paper_peaks(ax, peaks[algo], x_right=max(float(s.steps[-1]) for _, s in mine),
+                             frameworks={g.framework_label for g, _ in mine})
     axes[0].set_ylabel(CURVE_COLUMNS.get(column, column))
     caption = "Learning curves: " + smoothing_caption(weight, sigma)
     fig.suptitle(textwrap.fill(caption, width=int(60 * len(algos))), fontsize=10)
@@ -199,9 +256,9 @@ def figure_png_base64(fig: Figure, dpi: int = 100) -> str:
 
 
 def plot_learning_curves(groups, out_stem, column: str = "return_mean", weight: float = EMA_WEIGHT,
-                         sigma: float = BAND_SIGMA, formats=("png", "svg")) -> list[Path]:
+                         sigma: float = BAND_SIGMA, formats=("png", "svg"), peaks: dict | None = None) -> list[Path]:
     """Learning-curve figure of ``groups`` (:func:`equirotor.evaluation.runs.group_runs`) saved as PNG/SVG."""
-    fig = learning_curves_figure(group_curve_stats(groups, column, weight), column, weight, sigma)
+    fig = learning_curves_figure(group_curve_stats(groups, column, weight), column, weight, sigma, peaks)
     return save_figure(fig, out_stem, formats)
 
 

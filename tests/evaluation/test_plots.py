@@ -9,9 +9,10 @@ from matplotlib.colors import to_hex
 
 from equirotor.algos import make_config
 from equirotor.evaluation import fly
+from equirotor.evaluation.curves import PAPER_PEAKS, curve_peak, curve_summary, steps_to_level
 from equirotor.evaluation.plots import (
-    EMA_WEIGHT, aggregate_curves, ema, flight_path_figure, group_curve_stats, learning_curves_figure,
-    plot_flight_path_3d, plot_learning_curves, plot_time_series, time_series_figure,
+    EMA_WEIGHT, PEAK_GID, aggregate_curves, draw_paper_peaks, ema, flight_path_figure, group_curve_stats,
+    learning_curves_figure, plot_flight_path_3d, plot_learning_curves, plot_time_series, time_series_figure,
 )
 from equirotor.evaluation.runs import EvalCurve, find_runs, framework_colour, group_runs, load_eval_csv
 
@@ -114,6 +115,53 @@ def test_learning_curves_use_the_paper_colours_and_save_png_svg(curve_runs, tmp_
     assert framework_colour("Mod-EMLP-DTDE") == "tab:red" and framework_colour("X") == "tab:gray"
 
 
+def _peak_marks(ax):
+    return {ln.get_gid()[len(PEAK_GID):]: (float(ln.get_xdata()[0]), float(ln.get_ydata()[0]), to_hex(ln.get_color()),
+                                           ln.get_marker())
+            for ln in ax.get_lines() if (ln.get_gid() or "").startswith(PEAK_GID)}
+
+
+def test_paper_peaks_are_marked_in_each_frameworks_colour(curve_runs, tmp_path):
+    from matplotlib.figure import Figure
+
+    ax = Figure().subplots()
+    ax.plot([0, 100_000], [0.2, 0.8], label="curve")
+    ax.legend()
+    out = draw_paper_peaks(ax, PAPER_PEAKS["td3"], x_right=100_000, frameworks={"Mod-EMLP", "Mono-MLP", "Mod-MLP"})
+    # Mod-EMLP (80k) and Mod-MLP (90k) on the axis as stars; Mono-MLP (200k) at the right edge, pointing on
+    assert out == [("Mono-MLP", 100_000.0, 0.72, True), ("Mod-MLP", 90_000.0, 0.85, False), ("Mod-EMLP", 80_000.0, 0.93, False)]
+    assert _peak_marks(ax) == {"Mono-MLP": (100_000.0, 0.72, to_hex("tab:green"), ">"),
+                               "Mod-MLP": (90_000.0, 0.85, to_hex("tab:orange"), "*"),
+                               "Mod-EMLP": (80_000.0, 0.93, to_hex("tab:red"), "*")}
+    hlines = [ln for ln in ax.get_lines() if ln.get_linestyle() == "--"]
+    assert sorted(ln.get_ydata()[0] for ln in hlines) == [0.72, 0.85, 0.93]
+    assert [t.get_text() for t in ax.get_legend().get_texts()][-1].startswith("paper's peak")
+    # the figure of every algorithm: one mark per framework drawn; runs of 22k: all at the right edge
+    stats = group_curve_stats(group_runs(find_runs([curve_runs])), column="benchmark")
+    fig = learning_curves_figure(stats, column="benchmark", peaks=PAPER_PEAKS)
+    for ax, algo in zip(fig.axes, ("td3", "sac")):
+        marks = _peak_marks(ax)
+        assert marks == {fw: (22_000.0, peak, to_hex(PAPER_COLOURS[fw]), ">") for fw, (peak, _) in PAPER_PEAKS[algo].items()}
+    assert not _peak_marks(learning_curves_figure(stats, column="benchmark").axes[0])
+    paths = plot_learning_curves(group_runs(find_runs([curve_runs])), tmp_path / "peaks", column="benchmark",
+                                 peaks=PAPER_PEAKS, formats=("png",))
+    assert paths[0].read_bytes()[:8] == PNG_MAGIC
+
+
+def test_curve_summary_peak_and_first_crossings():
+    steps = [0, 10, 20, 30, 40]
+    values = [0.1, 0.95, np.nan, 0.95, 0.5]
+    assert curve_peak(steps, values) == (0.95, 10)  # the first occurrence
+    assert steps_to_level(steps, values, 0.9) == 10 and steps_to_level(steps, values, 0.99) is None
+    assert curve_peak([0, 1], [np.nan, np.nan])[1] is None
+    s = curve_summary(steps, values, "td3", "Mod-EMLP")
+    assert s["reached"] is True and s["steps_to_paper"] == 10 and s["paper_peak"] == 0.93 and s["last_step"] == 40
+    s = curve_summary(steps, values, "td3", "Mod-INV")
+    assert s["reached"] is None and s["paper_peak"] is None and s["steps_to_paper"] is None
+    with pytest.raises(ValueError, match="1-D"):
+        curve_peak([0, 1, 2], [0.1, 0.2])
+
+
 @pytest.fixture(scope="module")
 def flight():
     return fly("geometric", "figure8", duration=1.0)
@@ -125,7 +173,7 @@ def test_flight_path_plots_altitude_as_minus_z(flight, tmp_path):
     ref = [ln for ln in ax.get_lines() if ln.get_label() == "reference"][0]
     xs, ys, zs = ref.get_data_3d()
     np.testing.assert_allclose(zs, -flight.x_d[:, 0, 2])
-    assert zs.max() > 0.05  # the figure-eight climbs: up is positive in the plot
+    assert np.abs(zs).max() > 0.05  # the figure-eight's altitude swings (the authors' curve first descends)
     assert ref.get_linestyle() == ":" and to_hex(ref.get_color()) == "#000000"
     assert "altitude" in ax.get_zlabel() and "(m)" in ax.get_xlabel()
     colour = ax.collections[0]  # the path, coloured by |e_b1| in degrees
