@@ -85,10 +85,16 @@ def add_study_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--results", type=Path, default=Path("docs") / "results", metavar="DIR",
                    help="where RESULTS.md, study.json and figures/ go (default docs/results)")
     p.add_argument("--seeds", default="0-4", metavar="LIST", help="e.g. 0-4 (default) or 0-9")
-    p.add_argument("--paper-steps", type=int, default=None, metavar="N",
-                   help="env steps of every paper-hyperparameter run (default 20000; the paper trains 300000)")
-    p.add_argument("--quick-steps", type=int, default=None, metavar="N",
-                   help="env steps of every quick-recipe run (default: the recipe's own)")
+    p.add_argument("--paper-steps", default=None, metavar="N|ALGO=N,...",
+                   help="env steps of every paper-hyperparameter run, one number or per algorithm, e.g. "
+                   "td3=100000,sac=100000,ppo=270000 (issue 24's budgets, a third of the paper's horizons; default 20000)")
+    p.add_argument("--quick-steps", default=None, metavar="N|ALGO=N,...",
+                   help="env steps of every quick-recipe run, as --paper-steps (default: the recipe's own)")
+    p.add_argument("--continue-to", default=None, metavar="paper|N|ALGO=N,...",
+                   help="continue the cells whose smoothed mean curve misses the paper's peak within the budget to these "
+                   "env steps ('paper': the paper's horizons, 300k TD3/SAC and 800k PPO) in OUT/<recipe>-continued")
+    p.add_argument("--continue-seeds", type=int, default=3, metavar="N",
+                   help="seeds of each such cell that are continued (default 3, the first of --seeds)")
     p.add_argument("--presets", default=None, metavar="LIST", help="default: all four frameworks")
     p.add_argument("--algos", default=None, metavar="LIST", help="default: td3,sac,ppo")
     p.add_argument("--recipes", default=None, metavar="LIST", help="quick,paper (default both)")
@@ -112,7 +118,7 @@ def _run_study(args) -> int:
     spec = StudySpec(out=args.out, results=args.results, seeds=args.seeds,
                      paper_steps=DEFAULT_PAPER_STEPS if args.paper_steps is None else args.paper_steps, quick_steps=args.quick_steps,
                      backend=args.backend, address=args.address, processes=args.processes,
-                     overrides=tuple(args.overrides), **kw)
+                     overrides=tuple(args.overrides), continue_to=args.continue_to, continue_seeds=args.continue_seeds, **kw)
     # the command that regenerates everything: this one, training included
     argv = sys.argv[2:] if sys.argv[1:2] == ["study"] else []
     command = " ".join(["equirotor", "study"] + [a for a in argv if a not in ("--no-train", "--no-progress")])

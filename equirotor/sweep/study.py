@@ -162,7 +162,7 @@ class StudySpec:
     resamples: bootstrap resamples (>= 100); quick_steps: the quick recipe's budget, as paper_steps
     (None, or an algorithm left out: the recipe's own); overrides: ``KEY=VALUE`` applied to every run
     of both recipes (as ``sweep --set``); flight_duration: length of every flight test [s] (None: each
-    trajectory's own, e.g. 30 s for the figure-eight); continue_to: the horizons to continue the cells
+    trajectory's own, e.g. 27 s for the figure-eight); continue_to: the horizons to continue the cells
     that miss the paper's peak to ("paper": :data:`PAPER_HORIZONS`; {algo: env steps} or
     "td3=300000"; None: continue nothing; module docstring), continue_seeds: how many seeds of such a
     cell (the first of ``seeds``);
