@@ -20,6 +20,11 @@
    seeds met every target and the median wall time. The flights are made twice, by the network alone
    and with the reference feed-forward of definitions §9 ("+ff"), one table each (``--no-feedforward``:
    the first only). ``--out DIR`` keeps the trained run directories (DIR/<preset>-<algo>-s<seed>).
+   A last table gives the default figure-eight (the authors' curve) per seed in the paper's convention
+   (mean over axes of the per-axis RMSE: e_x, e_v, e_Omega, and the RMSE of e_b1), by the network alone
+   (with the norm e_x beside it) and +ff, under the paper's Mod-EMLP row and the authors' released pair
+   flown here, with issue 23's counts (median alone <= the paper's row; every seed e_x < the released
+   pair's 10.1 cm and e_b1 < 0.29 deg; +ff e_x <= 2 cm; no crash anywhere).
 
 3. Stiffness: why a kept policy lags the figure-eight. A policy trained on the fixed goal sees only
    errors (no reference acceleration), so on a smooth curve its horizontal error is close to
@@ -98,6 +103,35 @@ def cmd_throughput(args):
     print(f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
 
 
+# The figure-eight row in the paper's convention (equirotor.evaluation.metrics: mean over the three axes of
+# the per-axis RMSE of e_x [cm], e_v [cm/s], e_Omega [deg/s]; RMSE of e_b1 [deg]), on the default `figure8`
+# (the authors' curve, 27 s).
+PAPER_FIG8_KEYS = ("ex_axis_rmse_cm", "ev_axis_rmse_cms", "eW_axis_rmse_degs", "eb1_rmse_deg")
+# The paper's Mod-EMLP simulation row on that curve (Table of the paper; issue 23's median targets).
+PAPER_ROW = (7.54, 10.16, 7.02, 0.29)
+# The authors' released Mod pair (/work/shared/reference-policies/gym-rotor/MODUL_agent0.pt, _agent1.pt)
+# flown here on the same curve under their convention (issue 23; equirotor.evaluation.foreign.fly_foreign
+# flies it live when it is importable, see _released_row).
+RELEASED_ROW = (10.1, 13.0, 7.2, 0.16)
+RELEASED_FILES = ("/work/shared/reference-policies/gym-rotor/MODUL_agent0.pt",
+                  "/work/shared/reference-policies/gym-rotor/MODUL_agent1.pt")
+
+
+def _released_row() -> tuple:
+    """(e_x, e_v, e_Omega, e_b1, source): the released pair flown live on the figure-eight when
+    equirotor.evaluation.foreign.fly_foreign and the files are there, else the recorded constants."""
+    try:
+        from equirotor.evaluation.foreign import fly_foreign
+        from equirotor.evaluation.metrics import flight_metrics
+
+        if all(Path(f).exists() for f in RELEASED_FILES):
+            m = flight_metrics(fly_foreign(list(RELEASED_FILES), "figure8", convention="gym-rotor"))
+            return tuple(float(m[k]) for k in PAPER_FIG8_KEYS) + ("flown live (fly_foreign)",)
+    except Exception as e:  # noqa: BLE001 - a reference row must never stop the benchmark
+        return RELEASED_ROW + (f"recorded ({type(e).__name__} flying it live)",)
+    return RELEASED_ROW + ("recorded",)
+
+
 def _summarise(run: Path, job: dict) -> dict:
     """Fly the kept policy of the run directory ``run`` through the flight-test suite (alone, and with
     the feed-forward if ``job["feedforward"]``); the figures of one table row per mode (``job``: preset,
@@ -117,6 +151,9 @@ def _summarise(run: Path, job: dict) -> dict:
             "named": [(r.test.label, r.metrics["ex_rmse_cm"], r.metrics["eW_rmse_degs"], r.crashed) for r in named],
             "general_crashed": sum(r.crashed for r in general), "general_n": len(general),
             "fig8_ok": meets_figure8_target(fig8),
+            # the figure-eight in the paper's convention (per-axis RMSE means) and the norm e_x
+            "fig8_paper": {k: float(fig8.metrics[k]) for k in PAPER_FIG8_KEYS},
+            "fig8_norm_ex": float(fig8.metrics["ex_rmse_cm"]),
         }
     return {
         **job, "wall_s": float(rows[-1]["wall_s"]), "steps": int(rows[-1]["step"]),
@@ -176,6 +213,7 @@ def cmd_time_to_policy(args):
     for mode in out[0]["flights"]:
         print(f"\nflights of the kept policies: {mode}")
         _print_table(out, configs, mode, args)
+    _print_paper_table(out, configs)
     print(f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
 
 
@@ -213,6 +251,54 @@ def _print_table(out: list, configs: list, mode: str, args) -> None:
                      f"e_W {np.median(flew[:, 1]):.1f} deg/s") if len(flew) else "every figure8 flight crashed"
         print(f"{label:14s} met every target: {good} of {n} seeds; median run wall {np.median(walls):.0f} s; {fig8_text}")
         print("               " + "; ".join(f"{k}: {v} of {n}" for k, v in counts.items()))
+
+
+def _fmt_row(v) -> str:
+    return " ".join("       X" if not np.isfinite(x) else f"{x:8.2f}" for x in v)
+
+
+def _print_paper_table(out: list, configs: list) -> None:
+    """The figure-eight (default `figure8`, the authors' curve) in the paper's convention, per seed:
+    network alone (e_x, e_v, e_Omega, e_b1, then the norm e_x) and +ff (e_x, e_v, e_Omega, e_b1), with
+    the paper's row and the authors' released pair for reference, and issue 23's counts."""
+    modes = list(out[0]["flights"])
+    head = "e_x cm  e_v cm/s e_W deg/s e_b1 deg"
+    print("\nfigure-eight (default figure8), paper convention: mean over axes of the per-axis RMSE (X = crashed)")
+    print(f"{'run':14s} {'seed':>4s} {'best':>6s} {'wall s':>6s} {'cpu s':>6s} | alone:  {head} | norm e_x" +
+          (f" | +ff:    {head}" if "+ff" in modes else ""))
+    rel = _released_row()
+    pad = f"{'':>4s} {'':>6s} {'':>6s} {'':>6s}"
+    print(f"{'paper Mod-EMLP':14s} {pad} |         {_fmt_row(PAPER_ROW)} |")
+    print(f"{'released pair':14s} {pad} |         {_fmt_row(rel[:4])} |          ({rel[4]})")
+    for preset, algo in configs:
+        mine = sorted((r for r in out if r["preset"] == preset and r["algo"] == algo), key=lambda r: r["seed"])
+        label = f"{preset} {algo}"
+        alone = np.array([[r["flights"]["network alone"]["fig8_paper"][k] for k in PAPER_FIG8_KEYS] for r in mine])
+        for r, a in zip(mine, alone):
+            cpu = f"{r['cpu_s']:6.0f}" if "cpu_s" in r else f"{'-':>6s}"
+            line = (f"{label:14s} {r['seed']:4d} {r['best']:6.3f} {r['wall_s']:6.0f} {cpu} |         {_fmt_row(a)} | "
+                    f"{_fmt_row([r['flights']['network alone']['fig8_norm_ex']])}")
+            if "+ff" in modes:
+                line += f" |         {_fmt_row([r['flights']['+ff']['fig8_paper'][k] for k in PAPER_FIG8_KEYS])}"
+            print(line, flush=True)
+        flew = alone[np.all(np.isfinite(alone), axis=1)]
+        n = len(mine)
+        if len(flew):
+            med = np.median(flew, axis=0)
+            print(f"{label:14s} {'med':>4s} {'':>6s} {np.median([r['wall_s'] for r in mine]):6.0f} {'':>6s} |         "
+                  f"{_fmt_row(med)} |   (over the {len(flew)} of {n} that flew alone)")
+        else:
+            med = np.full(4, np.nan)
+        ex_ok = sum(bool(np.isfinite(a[0]) and a[0] < RELEASED_ROW[0]) for a in alone)
+        b1_ok = sum(bool(np.isfinite(a[3]) and a[3] < PAPER_ROW[3]) for a in alone)
+        med_ok = len(flew) == n and bool(np.all(med <= np.array(PAPER_ROW)))
+        ff_ok = sum(r["flights"]["+ff"]["fig8_paper"]["ex_axis_rmse_cm"] <= 2.0 for r in mine) if "+ff" in modes else None
+        crash_free = sum(all(not any(c for *_, c in r["flights"][m]["named"]) and r["flights"][m]["general_crashed"] == 0
+                             for m in modes) for r in mine)
+        print(f"{label:14s} issue 23: median alone <= the paper's row: {'yes' if med_ok else 'no'}; "
+              f"e_x < {RELEASED_ROW[0]} cm: {ex_ok} of {n}; e_b1 < {PAPER_ROW[3]} deg: {b1_ok} of {n}; "
+              + (f"+ff e_x <= 2 cm: {ff_ok} of {n}; " if ff_ok is not None else "")
+              + f"no crash anywhere ({' and '.join(modes)}): {crash_free} of {n}")
 
 
 def cmd_stiffness(args):

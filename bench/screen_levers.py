@@ -7,8 +7,9 @@ Trains mod-emlp TD3 with the quick recipe (``make_config(..., quick=True)`` plus
 actors of every evaluation as ``DIR/evals/<kind>/<step>/`` (flyable run folders), and then flies the
 evaluations whose benchmark is at least ``--min-benchmark`` through the five named flight tests and the
 generalisation set, by the network alone and +ff. It prints one line per evaluation and one per flown
-policy: benchmark, circle and figure-eight e_x [cm] / e_Omega [deg/s] (X = crashed), and the
-generalisation crashes.
+policy: benchmark, circle and figure-eight e_x [cm] / e_Omega [deg/s] (X = crashed; norm RMSEs), the
+figure-eight alone in the paper's convention (mean over axes of the per-axis RMSE of e_x [cm], RMSE of
+e_b1 [deg]: issue 23's targets), and the generalisation crashes.
 
 Training is deterministic on one machine, so a screened run repeats the recipe's curve of that seed up
 to the point where a lever acts; the differences are the lever's. The levers (docs/design.md,
@@ -146,6 +147,14 @@ def _cell(r) -> str:
     return f"{r.metrics['ex_rmse_cm']:.1f}/{r.metrics['eW_rmse_degs']:.1f}"
 
 
+def _paper_cell(r) -> str:
+    """The figure-eight in the paper's convention (mean over axes of the per-axis RMSE of e_x [cm];
+    RMSE of e_b1 [deg]), as issue 23's targets state it."""
+    if r.crashed:
+        return "X"
+    return f"{r.metrics['ex_axis_rmse_cm']:.2f}cm/{r.metrics['eb1_rmse_deg']:.2f}deg"
+
+
 def fly_evaluations(run: Path, min_benchmark: float) -> None:
     for kind in sorted((run / "evals").iterdir()):
         for d in sorted(kind.iterdir()):
@@ -157,8 +166,9 @@ def fly_evaluations(run: Path, min_benchmark: float) -> None:
                 res = fly_suite(PolicyController.from_run(d, feedforward=ff), FLIGHT_TESTS + GENERALISATION_TESTS)
                 named = {r.test.label: r for r in res[:len(FLIGHT_TESTS)]}
                 general = sum(r.crashed for r in res[len(FLIGHT_TESTS):])
+                paper = "" if ff else f" (paper e_x/e_b1 {_paper_cell(named['figure8'])})"
                 cells.append(f"{'+ff' if ff else 'alone'}: circle {_cell(named['circle'])} "
-                             f"figure8 {_cell(named['figure8'])} named crashes "
+                             f"figure8 {_cell(named['figure8'])}{paper} named crashes "
                              f"{sum(r.crashed for r in named.values())}/5 general {general}/{len(res) - len(named)}")
             print(f"{kind.name:8s} {d.name} {bench:.4f}  " + "  ".join(cells), flush=True)
 

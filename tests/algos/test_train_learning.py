@@ -31,7 +31,7 @@ def test_td3_mod_emlp_learns_to_hold_position(tmp_path):
     assert res.env_steps == BUDGET
 
     ctrl = PolicyController.from_run(tmp_path / "run" / BEST_DIR)
-    env = make_eval_env("mod", cfg.eval_episodes)
+    env = make_eval_env("mod", cfg.eval_episodes, env_config=cfg.env)  # the run's own scales and bounds
 
     def policy(obs):
         return {a: v.astype(np.float32) for a, v in ctrl.actions(obs).items()}
