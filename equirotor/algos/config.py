@@ -433,13 +433,11 @@ QUICK_STEPS = 28_000
 # then the figure-eight flight test beside the geometric controller. It stops at 16k env steps, four
 # sevenths of the recipe's budget, so that install, training and flights fit in five minutes on a fresh
 # 2-core machine; the recipe's schedules do not depend on where a run stops, so this is the first 16k
-# of the seed's 28k run. Seed 3 reaches 0.909 at 16k in the ten-seed table of docs/design.md, the second
-# highest of the ten by 16k (seed 1: 0.921), and its 28k best is 0.911; on a fresh clone the demo took 265 s
-# in all and flew the figure-eight at 2.1 cm +ff (README). Seed 3 stays for continuity with the tables.
-# ``--demo --seed S`` trains another seed, ``--steps N`` another budget.
-# Issue 23 (the scaled observations of QUICK): seed 3's best by 16k is 0.883 (at 12k) with 1 of 10 evaluation
-# episodes crossing the training bounds, so the learning test failed; seed 4 is at 0.967 by 16k with no
-# crash (at 28k: figure-eight alone 8.08 cm / 0.07 deg, +ff 0.32 cm), and the demo moved to it.
+# of the seed's 28k run. ``--demo --seed S`` trains another seed, ``--steps N`` another budget.
+# Seed 4 since issue 23 (the scaled observations of QUICK): seed 3, the demo's before, is at 0.883 by 16k
+# (at 12k) with 1 of 10 evaluation episodes crossing the recipe's tighter bounds, so the learning test
+# failed; seed 4 is at 0.967 by 16k with no crash. On a fresh clone and a new venv the demo took 134 s in
+# all and its network alone flew the figure-eight at 7.50 cm / 0.08 deg in the paper's convention (README).
 DEMO = {"preset": "mod-emlp", "algo": "td3", "total_steps": 16_000, "seed": 4}
 
 PRESETS = {

@@ -40,7 +40,7 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
                    "equilibrium; "
                    "the recipe's budget (equirotor.algos.config.QUICK_STEPS) unless --steps is given")
     p.add_argument("--demo", action="store_true",
-                   help="the README's first command: a 16k-step mod-emlp TD3 run with --quick (seed 3), then --fly "
+                   help="the README's first command: a 16k-step mod-emlp TD3 run with --quick (seed 4), then --fly "
                    "figure8 and the five named flight tests (network alone and +ff)")
     p.add_argument("--fly", nargs="?", const="figure8", default=None, metavar="TRAJECTORY",
                    help="after training, fly the policy and the geometric controller (default figure8)")
