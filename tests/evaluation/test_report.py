@@ -121,7 +121,7 @@ def test_report_renders_in_chromium_without_errors(report, tmp_path):
     # plotly drew the figure: its SVG layers and the WebGL scene of the 3-D plot
     fig = dom[dom.index('id="trajectories-3d"'):]
     assert "js-plotly-plot" in dom and "main-svg" in fig and "gl-container" in fig and "<canvas" in fig
-    assert dom[dom.index("<body"):].count("data:image/png;base64,") == 7
+    assert dom[dom.index("<body"):].count("data:image/png;base64,") == 11  # curves + 2 x 5 flights (released rows too)
 
 
 def test_error_hook_reports_page_errors(tmp_path):
