@@ -20,6 +20,7 @@ import torch
 from equirotor.algos import make_config
 from equirotor.algos.trainer import train
 from equirotor.cli import main
+from equirotor.evaluation.released import released_dir
 from equirotor.envs.actions import ActionScale
 from equirotor.envs.scales import ObsScale
 from equirotor.evaluation import METRIC_KEYS, FlightLog, flight_metrics, fly
@@ -292,13 +293,16 @@ def test_cli_evaluate_prints_table_default_out_and_plots(runs_root, tmp_path):
     lines = stdout.splitlines()
     assert lines[0].startswith("Flight test 'figure8': 0.20 s") and "e_x (cm)" in lines[1]
     assert lines[3].startswith(BASELINE_LABEL) and lines[4].startswith("Mono-MLP (TD3)")
-    assert "paper Mod-EMLP" in stdout and "released Mod-EMLP pair" in stdout and "released Mono-EMLP" in stdout
+    assert "paper Mod-EMLP" in stdout
+    released = released_dir() is not None  # the shared folder beside the checkout (CI has it)
+    assert ("released Mod-EMLP pair" in stdout and "released Mono-EMLP" in stdout) == released
     out = run.parent / "eval"
     assert (out / "eval_figure8.csv").is_file() and (out / "eval_figure8.md").is_file()
     figs = sorted(p.name for p in out.iterdir() if p.suffix in (".png", ".svg"))
     assert "learning_curves.png" in figs and "learning_curves.svg" in figs
-    # baseline, the run and (with --paper) the two released actors, PNG and SVG each
-    assert sum(n.startswith("path_") for n in figs) == 8 and sum(n.startswith("timeseries_") for n in figs) == 8
+    # baseline, the run and (with --paper) the two released actors where they are found, PNG and SVG each
+    n_rows = 4 if released else 2
+    assert sum(n.startswith("path_") for n in figs) == 2 * n_rows and sum(n.startswith("timeseries_") for n in figs) == 2 * n_rows
     assert all((out / n).stat().st_size > 1000 for n in figs)
 
 

@@ -19,6 +19,7 @@ import torch
 
 from equirotor.algos import make_config
 from equirotor.cli import main
+from equirotor.evaluation.released import released_dir
 from equirotor.envs.actions import ActionScale
 from equirotor.envs.scales import ObsScale
 from equirotor.evaluation.evaluate import evaluate_runs
@@ -99,9 +100,11 @@ def test_report_is_self_contained(report):
     assert not re.search(r"<(script|link|img|iframe)\b[^>]*\b(src|href)\s*=\s*[\"']?(https?:)?//", text, re.I)
     assert "cdn.plot.ly/plotly" not in text.split("<script", 2)[1][:200]
     body = text[text.index("<body>"):]
-    # curves + (3-D path, time series) x 5 rows: baseline, two configurations, the two released actors
-    assert body.count("data:image/png;base64,") == 1 + 2 * 5
-    assert "released Mod-EMLP pair" in body and "released Mono-EMLP" in body
+    # curves + (3-D path, time series) x rows: baseline, two configurations, the two released actors
+    # where they are found (the shared folder beside the checkout; CI has it)
+    released = released_dir() is not None
+    assert body.count("data:image/png;base64,") == 1 + 2 * (5 if released else 3)
+    assert ("released Mod-EMLP pair" in body and "released Mono-EMLP" in body) == released
     # the tables: baseline first, the configurations in the paper's order, the paper's rows for reference
     body = text[text.index("<h2>Flight test</h2>"):]
     pos = [body.index(lab) for lab in ("Geometric", "Mono-MLP (TD3)", "Mod-EMLP (TD3), n=2", "paper Mod-EMLP")]
@@ -121,7 +124,8 @@ def test_report_renders_in_chromium_without_errors(report, tmp_path):
     # plotly drew the figure: its SVG layers and the WebGL scene of the 3-D plot
     fig = dom[dom.index('id="trajectories-3d"'):]
     assert "js-plotly-plot" in dom and "main-svg" in fig and "gl-container" in fig and "<canvas" in fig
-    assert dom[dom.index("<body"):].count("data:image/png;base64,") == 11  # curves + 2 x 5 flights (released rows too)
+    # curves + 2 x the flights (the released rows too where they are found)
+    assert dom[dom.index("<body"):].count("data:image/png;base64,") == 1 + 2 * (5 if released_dir() is not None else 3)
 
 
 def test_error_hook_reports_page_errors(tmp_path):
