@@ -55,6 +55,9 @@ from equirotor.algos.base import ProblemSpec, algorithm_names, build_algorithm  
 from equirotor.algos.config import make_config  # noqa: E402
 from equirotor.algos.trainer import Trainer, segment_seed  # noqa: E402
 from equirotor.envs.vec_env import QuadVecEnv  # noqa: E402
+from equirotor.evaluation import flight_metrics, fly  # noqa: E402
+from equirotor.evaluation.metrics import PAPER_SIM_ROWS  # noqa: E402
+from equirotor.evaluation.released import released_controllers  # noqa: E402
 
 
 def throughput(algo: str, framework: str, family: str, steps: int, num_envs: int, ups: float, ctde: bool = True,
@@ -107,29 +110,20 @@ def cmd_throughput(args):
 # the per-axis RMSE of e_x [cm], e_v [cm/s], e_Omega [deg/s]; RMSE of e_b1 [deg]), on the default `figure8`
 # (the authors' curve, 27 s).
 PAPER_FIG8_KEYS = ("ex_axis_rmse_cm", "ev_axis_rmse_cms", "eW_axis_rmse_degs", "eb1_rmse_deg")
-# The paper's Mod-EMLP simulation row on that curve (Table of the paper; issue 23's median targets).
-PAPER_ROW = (7.54, 10.16, 7.02, 0.29)
-# The authors' released Mod pair (/work/shared/reference-policies/gym-rotor/MODUL_agent0.pt, _agent1.pt)
-# flown here on the same curve under their convention (issue 23; equirotor.evaluation.foreign.fly_foreign
-# flies it live when it is importable, see _released_row).
-RELEASED_ROW = (10.1, 13.0, 7.2, 0.16)
-RELEASED_FILES = ("/work/shared/reference-policies/gym-rotor/MODUL_agent0.pt",
-                  "/work/shared/reference-policies/gym-rotor/MODUL_agent1.pt")
+# The paper's Mod-EMLP simulation row (equirotor.evaluation.metrics.PAPER_SIM_ROWS; issue 23's median targets).
+PAPER_ROW = tuple(PAPER_SIM_ROWS["paper Mod-EMLP"][k] for k in PAPER_FIG8_KEYS)
+# Issue 23's per-seed bar: under the authors' released Mod pair flown here (10.13 cm, rounded by the issue).
+RELEASED_EX_BAR = 10.1
 
 
 def _released_row() -> tuple:
-    """(e_x, e_v, e_Omega, e_b1, source): the released pair flown live on the figure-eight when
-    equirotor.evaluation.foreign.fly_foreign and the files are there, else the recorded constants."""
-    try:
-        from equirotor.evaluation.foreign import fly_foreign
-        from equirotor.evaluation.metrics import flight_metrics
-
-        if all(Path(f).exists() for f in RELEASED_FILES):
-            m = flight_metrics(fly_foreign(list(RELEASED_FILES), "figure8", convention="gym-rotor"))
-            return tuple(float(m[k]) for k in PAPER_FIG8_KEYS) + ("flown live (fly_foreign)",)
-    except Exception as e:  # noqa: BLE001 - a reference row must never stop the benchmark
-        return RELEASED_ROW + (f"recorded ({type(e).__name__} flying it live)",)
-    return RELEASED_ROW + ("recorded",)
+    """(e_x, e_v, e_Omega, e_b1, source): the authors' released Mod pair (equirotor.evaluation.released)
+    flown on the figure-eight under its own convention; NaN when its files are not found."""
+    ctrl = released_controllers().get("released Mod-EMLP pair")
+    if ctrl is None:
+        return (float("nan"),) * 4 + ("not found: set $EQUIROTOR_RELEASED",)
+    m = flight_metrics(fly(ctrl, "figure8"))
+    return tuple(float(m[k]) for k in PAPER_FIG8_KEYS) + ("flown live",)
 
 
 def _summarise(run: Path, job: dict) -> dict:
@@ -289,14 +283,14 @@ def _print_paper_table(out: list, configs: list) -> None:
                   f"{_fmt_row(med)} |   (over the {len(flew)} of {n} that flew alone)")
         else:
             med = np.full(4, np.nan)
-        ex_ok = sum(bool(np.isfinite(a[0]) and a[0] < RELEASED_ROW[0]) for a in alone)
+        ex_ok = sum(bool(np.isfinite(a[0]) and a[0] < RELEASED_EX_BAR) for a in alone)
         b1_ok = sum(bool(np.isfinite(a[3]) and a[3] < PAPER_ROW[3]) for a in alone)
         med_ok = len(flew) == n and bool(np.all(med <= np.array(PAPER_ROW)))
         ff_ok = sum(r["flights"]["+ff"]["fig8_paper"]["ex_axis_rmse_cm"] <= 2.0 for r in mine) if "+ff" in modes else None
         crash_free = sum(all(not any(c for *_, c in r["flights"][m]["named"]) and r["flights"][m]["general_crashed"] == 0
                              for m in modes) for r in mine)
         print(f"{label:14s} issue 23: median alone <= the paper's row: {'yes' if med_ok else 'no'}; "
-              f"e_x < {RELEASED_ROW[0]} cm: {ex_ok} of {n}; e_b1 < {PAPER_ROW[3]} deg: {b1_ok} of {n}; "
+              f"e_x < {RELEASED_EX_BAR} cm: {ex_ok} of {n}; e_b1 < {PAPER_ROW[3]} deg: {b1_ok} of {n}; "
               + (f"+ff e_x <= 2 cm: {ff_ok} of {n}; " if ff_ok is not None else "")
               + f"no crash anywhere ({' and '.join(modes)}): {crash_free} of {n}")
 
