@@ -9,7 +9,7 @@
    idle core; on a shared machine the wall rate is lower) and the ratio to TD3 mod-mlp.
 2. Time-to-policy: the recipe over many seeds, ``--processes`` (default 2) trained at once, one per
    core. Each seed trains its full budget (``--quick``: the quick recipe of equirotor.algos.config and
-   its QUICK_STEPS; without it the paper's configuration, definitions §7, for ``--max-steps``), then its
+   the algorithm's QUICK_ALGO_STEPS; without it the paper's configuration, definitions §7, for ``--max-steps``), then its
    kept policy (best/) flies the five named flight tests and the generalisation set
    (equirotor.evaluation.suite):
        python bench/bench_train.py time-to-policy --quick [--presets mod-emlp] [--algos td3]
@@ -175,7 +175,7 @@ def _existing_run(job: dict) -> dict:
 
 
 def cmd_time_to_policy(args):
-    from equirotor.algos.config import QUICK_STEPS
+    from equirotor.algos.config import QUICK_ALGO_STEPS
 
     import multiprocessing as mp
 
@@ -190,11 +190,14 @@ def cmd_time_to_policy(args):
               f"logged them), target benchmark {args.target}")
         work = _existing_run
     else:
-        steps = args.max_steps or (QUICK_STEPS if args.quick else 300_000)
-        print(f"time-to-policy: {' '.join(args.algos)}, {'quick recipe' if args.quick else 'definitions §7 (paper)'}, "
-              f"{steps} env steps per seed, {args.processes} seeds at a time, target benchmark {args.target}, "
+        def steps_of(algo):
+            return args.max_steps or (QUICK_ALGO_STEPS[algo] if args.quick else 300_000)
+
+        budgets = ", ".join(f"{a} {steps_of(a)}" for a in args.algos)
+        print(f"time-to-policy: {'quick recipe' if args.quick else 'definitions §7 (paper)'}, "
+              f"env steps per seed: {budgets}, {args.processes} seeds at a time, target benchmark {args.target}, "
               f"overrides {extra}")
-        jobs = [{"preset": p, "algo": a, "seed": s, "steps": steps, "overrides": extra, "target": args.target,
+        jobs = [{"preset": p, "algo": a, "seed": s, "steps": steps_of(a), "overrides": extra, "target": args.target,
                  "quick": bool(args.quick), "feedforward": args.feedforward,
                  "out": None if args.out is None else str(args.out)}
                 for p in args.presets for a in args.algos for s in args.seeds]
@@ -336,7 +339,7 @@ def main(argv=None):
     q.add_argument("--algos", nargs="+", default=["td3"])
     q.add_argument("--target", type=float, default=0.9)
     q.add_argument("--max-steps", type=int, default=None,
-                   help="env steps per seed (default: the quick recipe's QUICK_STEPS with --quick, else 300000)")
+                   help="env steps per seed (default: the algorithm's QUICK_ALGO_STEPS with --quick, else 300000)")
     q.add_argument("--seeds", type=int, nargs="+", default=list(range(10)))
     q.add_argument("--processes", type=int, default=2, help="seeds trained at once (one process each)")
     q.add_argument("--wall-target", type=float, default=300.0, help="wall seconds a seed may take")

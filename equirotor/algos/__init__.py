@@ -8,7 +8,7 @@ from .base import (
     register_algorithm,
 )
 from .config import (
-    DEMO, PRESETS, QUICK, QUICK_EMLP, QUICK_STEPS, ConfigError, PPOConfig, SACConfig, TD3Config, TrainConfig,
+    DEMO, PRESETS, QUICK, QUICK_ALGO, QUICK_ALGO_STEPS, QUICK_EMLP, QUICK_STEPS, ConfigError, PPOConfig, SACConfig, TD3Config, TrainConfig,
     apply_overrides, make_config,
 )
 from .ppo import PPO
@@ -18,7 +18,8 @@ from .trainer import Trainer, TrainResult, resume, train, train_seeds
 
 __all__ = [
     "Algorithm", "OffPolicyAlgorithm", "ProblemSpec", "UpdateCredit", "algorithm_names", "build_algorithm",
-    "get_algorithm", "register_algorithm", "DEMO", "PRESETS", "QUICK", "QUICK_EMLP", "QUICK_STEPS", "ConfigError",
+    "get_algorithm", "register_algorithm", "DEMO", "PRESETS", "QUICK", "QUICK_ALGO", "QUICK_ALGO_STEPS", "QUICK_EMLP",
+    "QUICK_STEPS", "ConfigError",
     "PPOConfig", "SACConfig", "TD3Config", "TrainConfig", "apply_overrides", "make_config", "TD3", "SAC", "PPO",
     "Trainer", "TrainResult", "train", "resume", "train_seeds",
 ]

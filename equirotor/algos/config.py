@@ -19,8 +19,8 @@ from ..envs.layout import AGENTS, FRAMEWORKS
 from ..nets import FAMILIES, NORM_FAMILIES, NORMS
 
 __all__ = [
-    "ConfigError", "TD3Config", "SACConfig", "PPOConfig", "TrainConfig", "PRESETS", "DEMO", "QUICK", "QUICK_EMLP", "QUICK_STEPS",
-    "make_config",
+    "ConfigError", "TD3Config", "SACConfig", "PPOConfig", "TrainConfig", "PRESETS", "DEMO", "QUICK", "QUICK_ALGO",
+    "QUICK_ALGO_STEPS", "QUICK_EMLP", "QUICK_STEPS", "make_config",
     "apply_overrides", "config_from_dict", "parse_value",
 ]
 
@@ -409,12 +409,29 @@ _SUB = {"td3": TD3Config, "sac": SACConfig, "ppo": PPOConfig}
 #   alone or +ff; +ff e_x 0.30-0.44 cm. The heading scale does most for e_b1 (pi/8 alone: 1.7 -> 0.26 deg on
 #   seed 1), the scales together for e_x. Benchmarks are not comparable with earlier ones (tighter crash
 #   bounds in the evaluation episodes).
-QUICK = ("td3.tau=0.05", "num_envs=32", "env.max_steps_train=500", "batch_size=128",
+QUICK = ("num_envs=32", "env.max_steps_train=500", "batch_size=128",
          "env.init_train.eIx=2.0", "env.init_train.eIb1=1.0",
          "actor_lr=6e-4", "critic_lr=8e-4", "lr_restarts=1", "lr_restart_period=36000", "actor_anchor=true",
          "critic_norm=layer",
          "env.obs_scale.x=0.5", "env.obs_scale.v=1.5", "env.obs_scale.eb1=0.19635", "env.reward_weights.k_xl=4.0",
          "env.init_train.x=0.4", "env.init_train.v=0.75", "env.init_train.tilt=0.436", "env.init_train.Omega=1.571")
+
+# added to QUICK per algorithm (issue 24; docs/results/grid_screen/README.md): one recipe per algorithm,
+# the same for the four frameworks, so that they still differ only where the paper's do.
+# * td3.tau = 0.05 (definitions §7: 0.005): target networks that follow the critics within ~20 updates.
+#   At 0.005 the quick runs stayed at 0.15-0.19 (docs/design.md, "The quick recipe").
+# * sac.tau = 0.05, the same lever: SAC kept 0.005 before and reached 0.49 by 28k on mod-emlp (seed 0);
+#   with 0.05 it reaches 0.95 by 12k and 0.96 by 24k, mod-mlp 0.97 by 36k (the fixed temperature 0.05
+#   kept: a smaller one or autotuning peaks as early and then falls).
+# * ppo.entropy_coef = 0 and one cosine over PPO's own budget (lr_restart_period = 270000): PPO's
+#   state-independent std starts at 0.61, and the paper's entropy bonus (1e-2) widened it (0.75 by 135k):
+#   training episodes lasted ~0.5 s and no evaluation survived (0.35). Without the bonus the std
+#   narrows and mod-emlp takes off at ~150k (0.96 by 260k).
+QUICK_ALGO = {
+    "td3": ("td3.tau=0.05",),
+    "sac": ("sac.tau=0.05",),
+    "ppo": ("ppo.entropy_coef=0.0", "lr_restart_period=270000"),
+}
 
 # added to QUICK when the actors are emlp: the critics become the invariant-feature family (mlp and inv
 # presets keep their own critics, so the frameworks differ only where the paper's do)
@@ -428,6 +445,11 @@ QUICK_EMLP = ("critic_net=inv",)
 # 32k rescued no more seeds. With the layer-normalised critics of QUICK a 28k run takes 217-281 s a seed
 # here (thirty seeds, two at a time), and every seed meets every target of issue 9 within it.
 QUICK_STEPS = 28_000
+
+# each algorithm's quick budget (TD3: QUICK_STEPS). SAC learns about as fast per env step as TD3 here;
+# PPO, on-policy, needs ~150k env steps to take off, but its env steps are ~5x cheaper (no replay
+# updates per step), so 270k is about the same wall time (~5 min on one core).
+QUICK_ALGO_STEPS = {"td3": QUICK_STEPS, "sac": QUICK_STEPS, "ppo": 270_000}
 
 # The README's first command (``equirotor train --demo``): a short mod-emlp TD3 run with QUICK,
 # then the figure-eight flight test beside the geometric controller. It stops at 16k env steps, four
@@ -589,22 +611,26 @@ def make_config(preset: Optional[str] = None, overrides=(), quick: bool = False,
     """Preset (``mono-mlp``, ``mono-emlp``, ``mod-mlp``, ``mod-emlp``) + explicit fields + ``key=value``
     overrides, in that order of precedence (later wins).
 
-    ``quick``: the quick recipe (:data:`QUICK`, applied before ``overrides``, so they can still change
-    any of it) and, unless ``total_steps`` is given, :data:`QUICK_STEPS` env steps."""
+    ``quick``: the quick recipe (:data:`QUICK`, then the algorithm's :data:`QUICK_ALGO` and, behind emlp
+    actors, :data:`QUICK_EMLP`; applied before ``overrides``, so they can still change any of it) and,
+    unless ``total_steps`` is given, the algorithm's :data:`QUICK_ALGO_STEPS` env steps."""
     d: dict[str, Any] = {}
     if preset is not None:
         if preset not in PRESETS:
             raise ConfigError(f"unknown preset {preset!r}; choose one of {sorted(PRESETS)}")
         d.update(PRESETS[preset])
         d["preset"] = preset
-    if quick:
-        d["total_steps"] = QUICK_STEPS
     names = {f.name for f in dataclasses.fields(TrainConfig)}
     for k, v in fields.items():
         if k not in names:
             raise ConfigError(f"unknown config field {k!r}; fields are {sorted(names)}")
         if v is not None:
             d[k] = v
+    if quick and "total_steps" not in d:
+        algo = d.get("algo", TrainConfig.algo)
+        if algo not in QUICK_ALGO_STEPS:
+            raise ConfigError(f"algo must be one of {list(ALGOS)}, got {algo!r}")
+        d["total_steps"] = QUICK_ALGO_STEPS[algo]
     cfg = TrainConfig(**d)
-    recipe = (tuple(QUICK) + (QUICK_EMLP if cfg.net == "emlp" else ())) if quick else ()
+    recipe = (tuple(QUICK) + QUICK_ALGO[cfg.algo] + (QUICK_EMLP if cfg.net == "emlp" else ())) if quick else ()
     return apply_overrides(cfg, recipe + tuple(overrides or ()))

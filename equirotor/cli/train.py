@@ -33,12 +33,13 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field, e.g. --set td3.policy_delay=2 --set batch_size=128")
     p.add_argument("--quick", action="store_true",
-                   help="the quick recipe (equirotor.algos.config.QUICK, docs/design.md): TD3 target rate 0.05, "
+                   help="the quick recipe (equirotor.algos.config.QUICK and QUICK_ALGO, docs/design.md): TD3 and SAC "
+                   "target rate 0.05, PPO without the entropy bonus on one 270k cosine, "
                    "32 vehicles with 2.5 s training episodes starting with random leaky integrals, batch 128, "
                    "invariant critics behind emlp actors, layer-normalised critics, twice the paper's actor rate and "
                    "four times its critic rate on one 36k cosine cycle, actors anchored to command hover at the hover "
                    "equilibrium; "
-                   "the recipe's budget (equirotor.algos.config.QUICK_STEPS) unless --steps is given")
+                   "the recipe's budget (equirotor.algos.config.QUICK_ALGO_STEPS: 28k TD3 and SAC, 270k PPO) unless --steps is given")
     p.add_argument("--demo", action="store_true",
                    help="the README's first command: a 16k-step mod-emlp TD3 run with --quick (seed 4), then --fly "
                    "figure8 and the five named flight tests (network alone and +ff)")

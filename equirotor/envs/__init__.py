@@ -14,7 +14,7 @@ from .layout import (
     AGENTS, FRAMEWORKS, LAYOUTS, MONO_ACT, MONO_OBS, TRANS_ACT, TRANS_OBS, YAW_ACT, YAW_OBS, Field, Layout, act_layout,
     obs_layout,
 )
-from .scales import ObsScale, clip_vec
+from .scales import CrashBounds, ObsScale, clip_vec
 from .actions import ActionScale, tau_to_moments
 from .rewards import EVAL_REWARD_MIN, RewardWeights, eval_reward, reward_mod1, reward_mod2, reward_mono, rewards
 from .integrals import leaky_coefficients, leaky_update
@@ -25,7 +25,7 @@ from .vec_env import MODES, QuadVecEnv
 from ..dynamics.realism import Realism, RealismConfig
 
 __all__ = [
-    "QuadVecEnv", "EnvConfig", "ActionScale", "ObsScale", "RewardWeights", "RealismConfig", "Realism",
+    "QuadVecEnv", "EnvConfig", "ActionScale", "CrashBounds", "ObsScale", "RewardWeights", "RealismConfig", "Realism",
     "InitDistribution", "TRAIN_INIT", "EVAL_INIT", "observe", "observe_from", "normalised_errors", "equilibrium_observation",
     "NormalisedErrors", "is_crash", "clip_vec", "tau_to_moments", "reward_mono", "reward_mod1", "reward_mod2",
     "rewards", "eval_reward", "EVAL_REWARD_MIN", "leaky_coefficients", "leaky_update", "sample_initial",

@@ -100,7 +100,7 @@ def evaluate(
 
     eI (N, 4) = (e_Ix (3) [m s], e_Ib1 [rad s]); when ``integrate`` it is first advanced one step with
     the error of the given state: eI <- dec * eI + gain * e.
-    sc = ObsScale.as_array(); kw = (k_x, k_Ix, k_v, k_W, k_w12, k_b1, k_Ib1, k_W3, k_xl); ksum = the three
+    sc = (ObsScale.as_array(), CrashBounds.resolve()) (9,); kw = (k_x, k_Ix, k_v, k_W, k_w12, k_b1, k_Ib1, k_W3, k_xl); ksum = the three
     sums of weights (mono, mod1, mod2).
     Outputs (written only for ``rows``): obs_a/obs_b float32 (mono: obs_a (N, 23); mod: obs_a (N, 15)
     trans, obs_b (N, 3) yaw) when do_obs; when do_rew: rew (2, N) float32 (row 0 mono or mod1, row 1
@@ -109,6 +109,7 @@ def evaluate(
     """
     n_done = 0
     sx, sv, sW, sb, sIx, sIb = sc[0], sc[1], sc[2], sc[3], sc[4], sc[5]
+    cx, cv, cW = sc[6], sc[7], sc[8]
     kx, kIx, kv, kW, kw12, kb1, kIb1, kW3, kxl = kw[0], kw[1], kw[2], kw[3], kw[4], kw[5], kw[6], kw[7], kw[8]
     for r in range(rows.shape[0]):
         i = rows[r]
@@ -182,10 +183,11 @@ def evaluate(
                 obs_b[i, 0], obs_b[i, 1], obs_b[i, 2] = nb, nIb, nW2
         if do_rew:
             # "not (a < 1)" also flags NaN as a crash
+            # the same quotients as the observations' when the bounds are the scales (the default)
             ok = (
-                abs(qx0) < 1.0 and abs(qx1) < 1.0 and abs(qx2) < 1.0
-                and abs(qv0) < 1.0 and abs(qv1) < 1.0 and abs(qv2) < 1.0
-                and abs(qW0) < 1.0 and abs(qW1) < 1.0 and abs(qW2) < 1.0
+                abs(ex0 / cx) < 1.0 and abs(ex1 / cx) < 1.0 and abs(ex2 / cx) < 1.0
+                and abs(ev0 / cv) < 1.0 and abs(ev1 / cv) < 1.0 and abs(ev2 / cv) < 1.0
+                and abs(W0 / cW) < 1.0 and abs(W1 / cW) < 1.0 and abs(eW2 / cW) < 1.0
             )
             crash[i] = not ok
             trunc[i] = ok and steps[i] >= max_steps

@@ -18,7 +18,7 @@ from .actions import ActionScale
 from .initial import EVAL_INIT, TRAIN_INIT, InitDistribution
 from .moving_goal import MovingGoal
 from .rewards import RewardWeights
-from .scales import ObsScale
+from .scales import CrashBounds, ObsScale
 
 __all__ = ["EnvConfig", "dataclass_of"]
 
@@ -41,6 +41,7 @@ class EnvConfig:
         params: nominal vehicle parameters (paper table), scalar fields only.
         dr_ranges: relative half-widths of the domain randomisation (definitions §6: +-10 %, c_tw +-5 %).
         obs_scale: normalisation constants of observations, rewards and the crash test.
+        crash_bounds: the crash test's bounds where they differ from ``obs_scale`` (default: none do).
         reward_weights: reward weights and the crash reward.
         action_scale: action scaling; None derives it from ``params`` (ActionScale.from_params).
         init_train, init_eval: initial-state distributions of the two modes.
@@ -59,6 +60,7 @@ class EnvConfig:
     params: QuadParams = field(default_factory=QuadParams)
     dr_ranges: RandomizationRanges = field(default_factory=RandomizationRanges)
     obs_scale: ObsScale = field(default_factory=ObsScale)
+    crash_bounds: CrashBounds = field(default_factory=CrashBounds)
     reward_weights: RewardWeights = field(default_factory=RewardWeights)
     action_scale: ActionScale | None = None
     init_train: InitDistribution = TRAIN_INIT
@@ -85,7 +87,7 @@ class EnvConfig:
                 raise ValueError(f"EnvConfig.{name} must be True or False, got {getattr(self, name)!r}")
         types = {
             "realism": RealismConfig, "params": QuadParams, "dr_ranges": RandomizationRanges,
-            "obs_scale": ObsScale, "reward_weights": RewardWeights, "init_train": InitDistribution,
+            "obs_scale": ObsScale, "crash_bounds": CrashBounds, "reward_weights": RewardWeights, "init_train": InitDistribution,
             "init_eval": InitDistribution, "moving_goal": MovingGoal,
         }
         for name, cls in types.items():

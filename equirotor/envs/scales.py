@@ -13,7 +13,9 @@ component lies in [-1, 1] (the attitude entries b1, b2, b3 are unit vectors and 
 
 The crash test uses the same constants before clipping: a vehicle crashes when any component of
 e_x / x, e_v / v or e_Omega / Omega reaches 1 in magnitude (definitions §6, per component as specified;
-note that this box is not itself rotation invariant near its corners).
+note that this box is not itself rotation invariant near its corners). :class:`CrashBounds` can move
+the training env's crash box away from the observation scales (each bound left None follows its scale),
+so that a small position scale, which saturates the actors' input early, need not also end episodes early.
 """
 from __future__ import annotations
 
@@ -21,7 +23,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-__all__ = ["ObsScale", "clip_vec"]
+__all__ = ["CrashBounds", "ObsScale", "clip_vec"]
 
 
 @dataclass(frozen=True)
@@ -57,6 +59,38 @@ class ObsScale:
     def as_array(self) -> np.ndarray:
         """(x, v, Omega, eb1, eIx, eIb1) as float64 (6,), the order the compiled kernels expect."""
         return np.array([self.x, self.v, self.Omega, self.eb1, self.eIx, self.eIb1], dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class CrashBounds:
+    """The env's crash box, where it differs from the observation scales (definitions §6).
+
+    Attributes:
+        x: bound on each component of e_x [m]; None (default) = ``ObsScale.x``.
+        v: bound on each component of e_v [m/s]; None (default) = ``ObsScale.v``.
+        Omega: bound on each component of e_Omega [rad/s]; None (default) = ``ObsScale.Omega``.
+    """
+
+    x: float | None = None
+    v: float | None = None
+    Omega: float | None = None
+
+    def __post_init__(self) -> None:
+        for name, raw in asdict(self).items():
+            if raw is None:
+                continue
+            try:
+                val = float(raw)
+            except (TypeError, ValueError):
+                raise ValueError(f"CrashBounds.{name} must be None or a positive number, got {raw!r}") from None
+            if isinstance(raw, bool) or not (np.isfinite(val) and val > 0):
+                raise ValueError(f"CrashBounds.{name} must be None or a finite number > 0, got {raw!r}")
+            object.__setattr__(self, name, val)
+
+    def resolve(self, scale: ObsScale) -> np.ndarray:
+        """(x, v, Omega) bounds as float64 (3,), each None taken from ``scale``."""
+        return np.array([scale.x if self.x is None else self.x, scale.v if self.v is None else self.v,
+                         scale.Omega if self.Omega is None else self.Omega], dtype=np.float64)
 
 
 def clip_vec(q: np.ndarray) -> np.ndarray:

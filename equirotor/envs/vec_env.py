@@ -126,7 +126,8 @@ class QuadVecEnv:
         # constants handed to the kernels
         self.action_scale = a = config.actions
         self._ascale = (a.f_min, a.f_max, a.M12, a.tau, a.M3, a.J3)
-        self._sc = config.obs_scale.as_array()
+        # the 6 observation scales, then the crash box (x, v, Omega) the kernel tests against
+        self._sc = np.concatenate([config.obs_scale.as_array(), config.crash_bounds.resolve(config.obs_scale)])
         w = config.reward_weights
         self._kw, self._ksum, self._r_crash = w.kernel_weights(), np.array(w.sums()), float(w.crash)
         self._dec_x, self._gain_x = leaky_coefficients(config.alpha, config.dt)

@@ -142,3 +142,35 @@ def test_quick_recipe_defaults_its_steps_and_yields_to_overrides():
     assert make_config("mod-emlp", quick=True, overrides=["td3.tau=0.01"]).td3.tau == 0.01
     paper = make_config("mod-emlp")
     assert paper.td3 == TrainConfig().td3 and paper.total_steps == TrainConfig().total_steps
+
+
+@pytest.mark.parametrize("algo", ["td3", "sac", "ppo"])
+def test_quick_recipe_per_algorithm(algo):
+    """--quick adds its algorithm's part (QUICK_ALGO) and budget (QUICK_ALGO_STEPS), the same for every
+    framework, and leaves the other algorithms' sections at the paper's values."""
+    from equirotor.algos.config import QUICK_ALGO, QUICK_ALGO_STEPS
+
+    paper = TrainConfig()
+    cfgs = [make_config(p, algo=algo, quick=True) for p in ("mono-mlp", "mono-emlp", "mod-mlp", "mod-emlp")]
+    for c in cfgs:
+        assert c.total_steps == QUICK_ALGO_STEPS[algo]
+        for other in {"td3", "sac", "ppo"} - {algo}:
+            assert getattr(c, other) == getattr(paper, other)
+        # the algorithm's section and schedule are the same in the four frameworks
+        assert getattr(c, algo) == getattr(cfgs[0], algo) and c.lr_restart_period == cfgs[0].lr_restart_period
+    c = cfgs[-1]
+    if algo == "td3":
+        assert c.td3.tau == 0.05
+    elif algo == "sac":
+        assert c.sac.tau == 0.05 and c.sac.alpha == paper.sac.alpha
+    else:
+        assert c.ppo.entropy_coef == 0.0 and c.lr_restart_period == QUICK_ALGO_STEPS["ppo"]
+    assert set(QUICK_ALGO) == {"td3", "sac", "ppo"}
+    assert make_config("mod-emlp", algo=algo, quick=True, total_steps=1000).total_steps == 1000
+
+
+def test_crash_bounds_override():
+    c = make_config("mod-emlp", quick=True, overrides=["env.crash_bounds.x=0.5", "env.obs_scale.x=0.3"])
+    assert c.env.crash_bounds.x == 0.5 and c.env.obs_scale.x == 0.3 and c.env.crash_bounds.v is None
+    with pytest.raises(ValueError, match="crash_bounds"):
+        make_config("mod-emlp", overrides=["env.crash_bounds.x=-1"])

@@ -48,3 +48,30 @@ def test_td3_mod_emlp_learns_to_hold_position(tmp_path):
     ex = np.linalg.norm(log.ex[:, 0], axis=1)
     assert ex.max() < 0.10, ex.max()
     assert np.isfinite(flight_metrics(log)["ex_rmse_cm"])
+
+
+# The quick recipes of SAC and PPO (issue 24, equirotor.algos.config.QUICK_ALGO), each at a small budget
+# of its own: env steps where the screens' mod-emlp curves are past 0.9 (SAC: 0.95 by 12k; PPO takes
+# off at ~150k). The same behaviour as above, without the heavy-vehicle hover (TD3's anchored actor).
+QUICK_CHECKS = {"sac": {"seed": 0, "total_steps": 14_000}, "ppo": {"seed": 0, "total_steps": 180_000}}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", sorted(QUICK_CHECKS))
+def test_quick_recipe_learns_to_hold_position(algo, tmp_path):
+    cfg = make_config("mod-emlp", algo=algo, quick=True, **QUICK_CHECKS[algo])
+    res = train(cfg, out=tmp_path / "run", progress=False)
+    assert res.env_steps >= QUICK_CHECKS[algo]["total_steps"]
+
+    ctrl = PolicyController.from_run(tmp_path / "run" / BEST_DIR)
+    env = make_eval_env("mod", cfg.eval_episodes, env_config=cfg.env)
+
+    def policy(obs):
+        return {a: v.astype(np.float32) for a, v in ctrl.actions(obs).items()}
+
+    learned = evaluate_benchmark(policy, env, seed=cfg.eval_seed)
+    rand = evaluate_benchmark(random_policy(env, 0), env, seed=cfg.eval_seed)
+    assert learned.benchmark == pytest.approx(res.best_benchmark, abs=1e-6)
+    assert learned.benchmark > rand.benchmark + 0.5, (learned.benchmark, rand.benchmark)
+    assert learned.crash_rate == 0.0
+    assert float(np.mean(learned.ex_tail)) < 0.15  # [m]

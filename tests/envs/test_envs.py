@@ -6,7 +6,8 @@ import pytest
 from equirotor.dynamics import QuadParams, QuadState
 from equirotor.dynamics.randomize import RandomizationRanges
 from equirotor.envs import (
-    AGENTS, EVAL_INIT, MONO_OBS, TRANS_OBS, YAW_OBS, ActionScale, EnvConfig, InitDistribution, ObsScale,
+    AGENTS, EVAL_INIT, MONO_OBS, TRANS_OBS, YAW_OBS, ActionScale, CrashBounds, EnvConfig, InitDistribution,
+    ObsScale,
     QuadVecEnv, RewardWeights, eval_reward, is_crash, leaky_coefficients, leaky_update, normalised_errors,
     observe, rewards, tau_to_moments,
 )
@@ -168,6 +169,42 @@ def test_crash_bounds(field, value):
     np.testing.assert_array_equal(term, [True, False, False])
     assert rew["mono"][0] == -1.0 and np.all(rew["mono"][1:] >= 0)
     assert not trunc.any()
+
+
+@pytest.mark.parametrize("field,scale,bound,value", [
+    ("x", {"x": 0.3}, {"x": 0.5}, 0.45), ("v", {"v": 1.0}, {"v": 1.5}, 1.4), ("W", {"Omega": 2.0}, {"Omega": 3.0}, 2.9),
+])
+def test_crash_bounds_apart_from_the_observation_scale(field, scale, bound, value):
+    """CrashBounds moves the crash box and leaves the observation scale (and its clip) alone."""
+    def flown(crash_bounds):
+        cfg = NO_DR.replace(obs_scale=ObsScale(**scale), crash_bounds=crash_bounds)
+        env = QuadVecEnv("mono", 2, mode="eval", config=cfg, autoreset=False)
+        env.reset(seed=0)
+        arr = np.zeros((2, 3))
+        arr[0, 0] = value          # beyond the scale, inside the separate bound
+        arr[1, 0] = 1.1 * bound[{"W": "Omega"}.get(field, field)]   # beyond both
+        env.set_state(level_state(2, **{field: arr}))
+        return env.step(hover_actions(env))
+
+    _, rew, term, _, _ = flown(CrashBounds())          # default: the scale is the bound
+    assert term.tolist() == [True, True]
+    obs, rew, term, _, _ = flown(CrashBounds(**bound))
+    assert term.tolist() == [False, True]
+    assert rew["mono"][0] >= 0 and rew["mono"][1] == -1.0
+    col = {"x": 0, "v": 6, "W": 20}[field]
+    assert obs["mono"][0, col] == 1.0  # the observation is still clipped at the scale
+
+
+def test_crash_bounds_default_and_bad_values():
+    np.testing.assert_array_equal(CrashBounds().resolve(ObsScale()), [1.0, 4.0, 2 * np.pi])
+    np.testing.assert_array_equal(CrashBounds(v=2.0).resolve(ObsScale(x=0.5)), [0.5, 2.0, 2 * np.pi])
+    for bad in (0.0, -1.0, float("nan"), "a", True):
+        with pytest.raises(ValueError, match="CrashBounds.x"):
+            CrashBounds(x=bad)
+    cfg = EnvConfig.from_dict({"crash_bounds": {"x": 0.5}})
+    assert cfg.crash_bounds == CrashBounds(x=0.5) and EnvConfig.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ValueError, match="env.crash_bounds.y"):
+        EnvConfig.from_dict({"crash_bounds": {"y": 0.5}})
 
 
 def test_crash_gives_minus_one_to_both_modular_agents():
