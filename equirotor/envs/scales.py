@@ -26,6 +26,22 @@ import numpy as np
 __all__ = ["CrashBounds", "ObsScale", "clip_vec"]
 
 
+def _set_positive(obj, allow_none: bool) -> None:
+    """Check every field of the frozen dataclass ``obj`` is a finite number > 0 (or None where allowed)
+    and store it as a float; the error names the field."""
+    what = "None or a" if allow_none else "a"
+    for name, raw in asdict(obj).items():
+        if raw is None and allow_none:
+            continue
+        try:
+            val = float(raw)
+        except (TypeError, ValueError):
+            raise ValueError(f"{type(obj).__name__}.{name} must be {what} positive number, got {raw!r}") from None
+        if isinstance(raw, bool) or not (np.isfinite(val) and val > 0):
+            raise ValueError(f"{type(obj).__name__}.{name} must be {what} finite number > 0, got {raw!r}")
+        object.__setattr__(obj, name, val)
+
+
 @dataclass(frozen=True)
 class ObsScale:
     """Divisors that map physical errors onto [-1, 1] (reference-code values; definitions §4).
@@ -47,14 +63,7 @@ class ObsScale:
     eIb1: float = 3.0
 
     def __post_init__(self) -> None:
-        for name, raw in asdict(self).items():
-            try:
-                val = float(raw)
-            except (TypeError, ValueError):
-                raise ValueError(f"ObsScale.{name} must be a positive number, got {raw!r}") from None
-            if isinstance(raw, bool) or not (np.isfinite(val) and val > 0):
-                raise ValueError(f"ObsScale.{name} must be a finite number > 0, got {raw!r}")
-            object.__setattr__(self, name, val)
+        _set_positive(self, allow_none=False)
 
     def as_array(self) -> np.ndarray:
         """(x, v, Omega, eb1, eIx, eIb1) as float64 (6,), the order the compiled kernels expect."""
@@ -76,16 +85,7 @@ class CrashBounds:
     Omega: float | None = None
 
     def __post_init__(self) -> None:
-        for name, raw in asdict(self).items():
-            if raw is None:
-                continue
-            try:
-                val = float(raw)
-            except (TypeError, ValueError):
-                raise ValueError(f"CrashBounds.{name} must be None or a positive number, got {raw!r}") from None
-            if isinstance(raw, bool) or not (np.isfinite(val) and val > 0):
-                raise ValueError(f"CrashBounds.{name} must be None or a finite number > 0, got {raw!r}")
-            object.__setattr__(self, name, val)
+        _set_positive(self, allow_none=True)
 
     def resolve(self, scale: ObsScale) -> np.ndarray:
         """(x, v, Omega) bounds as float64 (3,), each None taken from ``scale``."""
