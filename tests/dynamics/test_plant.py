@@ -186,7 +186,14 @@ def _pre_plant_env_class():
     finally:
         sys.modules.pop(name, None)
     # the mixer kernels it called moved from envs/_kernels to dynamics/mixer with the plant
-    mod.K = types.SimpleNamespace(**vars(_kernels), actuate=actuate_kernel, mix=mix_kernel, unmix=unmix_kernel)
+    # and the kernel's scale array now ends with the crash box (EnvConfig.crash_bounds), by default the
+    # scales' own x, v, Omega: the old env's 6 scales are extended with them
+    def evaluate(*args):
+        sc = args[15]
+        return _kernels.evaluate(*args[:15], np.concatenate([sc, sc[:3]]) if len(sc) == 6 else sc, *args[16:])
+
+    mod.K = types.SimpleNamespace(**{**vars(_kernels), "evaluate": evaluate}, actuate=actuate_kernel, mix=mix_kernel,
+                                  unmix=unmix_kernel)
     return mod.QuadVecEnv
 
 
