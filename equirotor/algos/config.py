@@ -360,10 +360,11 @@ _SUB = {"td3": TD3Config, "sac": SACConfig, "ppo": PPOConfig}
 # the time-to-policy benchmark): documented deviations from definitions §7, measured with
 # bench/bench_train.py and recorded with every lever tried in docs/design.md ("The quick recipe").
 # Everything else, the policy regularisers included, stays as definitions §7 defines it.
-# * td3.tau = 0.05 instead of 0.005: TD3's target networks follow 10x faster. With tau = 0.005 the
-#   critics need ~100k gradient steps before the values have propagated over the gamma = 0.99
-#   horizon (target time constant policy_delay / tau = 600 gradient steps): mod-emlp is still at
-#   benchmark 0.15-0.19 after 22k-26k env steps (seed 0). tau = 0.02 was at 0.50 after 20k.
+# * the algorithm's own part (:data:`QUICK_ALGO`, below): for TD3, td3.tau = 0.05 instead of 0.005,
+#   target networks that follow 10x faster. With tau = 0.005 the critics need ~100k gradient steps
+#   before the values have propagated over the gamma = 0.99 horizon (target time constant
+#   policy_delay / tau = 600 gradient steps): mod-emlp is still at benchmark 0.15-0.19 after 22k-26k
+#   env steps (seed 0). tau = 0.02 was at 0.50 after 20k.
 # * num_envs = 32 and env.max_steps_train = 500 (2.5 s episodes instead of 8 vehicles x 20 s): a
 #   quick run's replay then holds ~80 episodes from as many initial states instead of ~10, most of
 #   them spent converging rather than hovering.
@@ -418,8 +419,7 @@ QUICK = ("num_envs=32", "env.max_steps_train=500", "batch_size=128",
 
 # added to QUICK per algorithm (issue 24; docs/results/grid_screen/README.md): one recipe per algorithm,
 # the same for the four frameworks, so that they still differ only where the paper's do.
-# * td3.tau = 0.05 (definitions §7: 0.005): target networks that follow the critics within ~20 updates.
-#   At 0.005 the quick runs stayed at 0.15-0.19 (docs/design.md, "The quick recipe").
+# * td3.tau = 0.05 (definitions §7: 0.005): above.
 # * sac.tau = 0.05, the same lever: SAC kept 0.005 before and reached 0.49 by 28k on mod-emlp (seed 0);
 #   with 0.05 it reaches 0.95 by 12k and 0.96 by 24k, mod-mlp 0.97 by 36k (the fixed temperature 0.05
 #   kept: a smaller one or autotuning peaks as early and then falls).
