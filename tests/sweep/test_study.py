@@ -241,6 +241,7 @@ def test_tiny_study_writes_results_figures_and_a_rerun_trains_nothing(tmp_path):
     assert "Mod-MLP − Mono-MLP" in md and "paper Mod-EMLP" in md and "of 2" in md
     assert "core-hours" in md and "Rule: a cell reaches the paper's peak" in md and "released" in md
     assert "| TD3 | Mono-MLP, continued to 1.2k | 1 | 1.2k |" in md and "Not reaching the paper's peak" in md
+    assert "the cells continued past their budget" in md and "its kept policies on the figure-eight: " in md
     assert "| claim | recipe | algorithm | learning (AUC) | flying (figure-eight e_x) | verdict |" in md
     data = json.loads((tmp_path / "results" / STUDY_JSON).read_text())
     assert set(data["recipes"]) == {"quick", "paper"}
@@ -263,6 +264,11 @@ def test_tiny_study_writes_results_figures_and_a_rerun_trains_nothing(tmp_path):
         assert {(c["framework"], c["seeds"], c["total_steps"]) for c in cont["cells"]} == {("Mono-MLP", 1, 1200),
                                                                                          ("Mod-MLP", 1, 1200)}
         assert all(r["last_step"] == 1200 and r["seed"] == 0 for r in cont["per_run"])
+        # the continued runs' kept policies fly the figure-eight, in a table of their own
+        assert all(isinstance(r["figure8_crashed"], bool) and (r["figure8_ex_cm"] is None) == r["figure8_crashed"]
+                   for r in cont["per_run"])
+        assert (spec.continued_dir(recipe) / "eval" / "eval_figure8.json").is_file()
+        assert {"Mono-MLP (TD3)", "Mod-MLP (TD3)", "Geometric", "paper Mod-EMLP"} <= set(cont["figure8"]["data"]["rows"])
         # the continuation is its budget run with more steps: the curves agree up to the budget's last checkpoint
         budget_dir = spec.out / recipe / cont["per_run"][0]["run"]
         cont_dir = spec.continued_dir(recipe) / cont["per_run"][0]["run"]
