@@ -19,12 +19,13 @@ RECIPE_TITLES = {"quick": "quick recipe (train --quick)", "paper": "paper's hype
 
 
 def steps_text(n) -> str:
-    """Env steps in thousands: 100000 -> "100k", 1200 -> "1.2k", 800 -> "800", None -> "–"."""
+    """Env steps in thousands: 100000 -> "100k", 638016 -> "638k", 1200 -> "1.2k", 800 -> "800", None -> "–"
+    (a rollout of 32 vehicles ends 16 steps past a round number: whole thousands from 10k on)."""
     if n is None:
         return "–"
     if n < 1000:
         return f"{int(n)}"
-    return f"{n / 1000:.0f}k" if n % 1000 == 0 else f"{n / 1000:.1f}k"
+    return f"{n / 1000:.0f}k" if n % 1000 == 0 or n >= 10_000 else f"{n / 1000:.1f}k"
 
 
 def _hours(s) -> str:

@@ -11,6 +11,7 @@ from equirotor.evaluation import curves as curves_mod
 from equirotor.evaluation.plots import PEAK_GID, aggregate_curves
 from equirotor.evaluation.runs import FRAMEWORK_ORDER, EvalCurve, RunGroup
 from equirotor.sweep import SweepError
+from equirotor.sweep.study_report import steps_text
 from equirotor.sweep.study import (CRASH_EX_CM, PAPER_HORIZONS, PAPER_PEAKS, PEAK_TOLERANCE, RESULTS_MD, STUDY_BUDGETS,
                                    STUDY_JSON, StudySpec, _algo_figure, _headline_figure, bootstrap_difference, cell_rows,
                                    cells_table, claim_verdicts, compare_claims, curve_auc, run_study)
@@ -134,6 +135,13 @@ def test_cell_rows_on_synthetic_curves_have_the_known_peaks_and_steps():
     assert "| TD3 | Mono-MLP | 2 | 38k (≤ 100k) | 0.650 | 0 | not reached | 0.72 (~200k) | **no** |" in md
     assert lines[3].startswith("| TD3 | Mono-MLP, continued to 300k | 2 | 300k | 0.710 |")
     assert "| PPO | Mod-EMLP | 2 | 300k (≤ 270k: over) |" in md
+
+
+@pytest.mark.parametrize("n, text", [(None, "–"), (800, "800"), (1200, "1.2k"), (2000, "2k"), (100_000, "100k"),
+                                     (270_016, "270k"), (638_016, "638k")])
+def test_env_steps_print_in_thousands(n, text):
+    # PPO's rollouts of 32 vehicles end 16 steps past round numbers: no "270.0k" in the tables
+    assert steps_text(n) == text
 
 
 def test_study_figures_mark_each_frameworks_paper_peak_in_its_colour():
