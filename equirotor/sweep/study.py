@@ -110,7 +110,6 @@ CONTINUED = "-continued"
 """``OUT/<recipe>-continued``: the sweep of the cells continued to the paper's horizon (module docstring)."""
 
 
-
 def _steps_value(value, name: str, algos: tuple, need_all: bool):
     """An env-step budget: None, an int >= 1, or per algorithm ({algo: int}, or "td3=100000,ppo=270000")."""
     if value is None or (isinstance(value, int) and not isinstance(value, bool)):
@@ -251,22 +250,6 @@ class StudySpec:
         return self.out / f"{recipe}{CONTINUED}"
 
 
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
 # -- the study ----------------------------------------------------------------------------------------
 @dataclass
 class StudyResult:
@@ -360,9 +343,7 @@ def _recipe_data(spec: StudySpec, recipe: str, say) -> tuple:
     tables = {}
     for traj, ev in evaluations.items():
         paper = traj == "figure8"
-        notes = ev.notes(paper=paper, legend=False)  # what ± and "crashed" mean is said once in RESULTS.md
-        md = "\n".join([f"**{ev.title()}**", "", ev.table("markdown", paper=paper), ""] + [f"- {n}" for n in notes])
-        tables[traj] = {"markdown": md, "data": ev.to_dict(paper=paper)}
+        tables[traj] = _flight_table(ev, paper)
     continued, cont_stats = _continued_data(spec, recipe, names, per_run, say)
     data = {"recipe": recipe, "sweep_dir": str(root), "grids": [g.to_dict() for g in grids],
             "steps": {a: spec.steps(recipe, a) for a in spec.algos}, "timing": _sweep_timing(state, names),
@@ -371,6 +352,13 @@ def _recipe_data(spec: StudySpec, recipe: str, say) -> tuple:
             "groups": {f"{fw}|{algo}": {"seeds": v["seeds"], "auc": v["auc"], "ex_cm": v["ex_cm"],
                                         "crashed": v["crashed"]} for (fw, algo), v in per_seed.items()}}
     return data, stats, cont_stats
+
+
+def _flight_table(ev, paper: bool) -> dict:
+    """One flight test for RESULTS.md and study.json: {"markdown", "data"} (``paper``: with the paper's rows)."""
+    notes = ev.notes(paper=paper, legend=False)  # what ± and "crashed" mean is said once in RESULTS.md
+    md = "\n".join([f"**{ev.title()}**", "", ev.table("markdown", paper=paper), ""] + [f"- {n}" for n in notes])
+    return {"markdown": md, "data": ev.to_dict(paper=paper)}
 
 
 def _continued_data(spec: StudySpec, recipe: str, names, budget_runs: list, say) -> tuple:
@@ -412,10 +400,8 @@ def _continued_data(spec: StudySpec, recipe: str, names, budget_runs: list, say)
                             # the copied budget part was paid for by the budget run
                             "extra_wall_s": None if wall is None else max(0.0, wall - (before or 0.0))})
     cont_names = [r.name for r in state.runs.values() if r.name in names]
-    notes = ev.notes(paper=True, legend=False)
-    md = "\n".join([f"**{ev.title()}**", "", ev.table("markdown", paper=True), ""] + [f"- {n}" for n in notes])
     data = {"sweep_dir": str(root), "timing": _sweep_timing(state, cont_names), "per_run": per_run,
-            "cells": cell_rows(stats, per_run), "figure8": {"markdown": md, "data": ev.to_dict(paper=True)},
+            "cells": cell_rows(stats, per_run), "figure8": _flight_table(ev, True),
             "extra_core_s": float(sum(r["extra_wall_s"] for r in per_run if r["extra_wall_s"] is not None))}
     return data, stats
 
@@ -504,32 +490,6 @@ def _headline_figure(stats: list, algos, continued: list = (), title: str = "Qui
     fig.suptitle(textwrap.fill(f"{title}: the four frameworks, " + smoothing_caption(EMA_WEIGHT, BAND_SIGMA) + "; "
                                + _PEAKS_CAPTION, int(12.5 * 5.0 * len(algos))), fontsize=10)
     return fig
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
 
 
 def _atomic_text(path: Path, text: str) -> None:
