@@ -52,8 +52,9 @@ def cells_table(cells: list, continued=()) -> str:
     cont = {(c["algo"], c["framework"]): c for c in continued}
 
     def line(c, label, continued=False):
-        budget = steps_text(c["total_steps"]) + ("" if c["issue_budget"] is None or continued else f" (≤ {steps_text(c['issue_budget'])}"
-                                          + ("" if c["within_budget"] else ": over") + ")")
+        over = "" if c["within_budget"] else ": over"
+        budget = steps_text(c["total_steps"]) + (
+            "" if c["issue_budget"] is None or continued else f" (≤ {steps_text(c['issue_budget'])}{over})")
         paper = "–" if c["paper_peak"] is None else f"{c['paper_peak']:.2f} (~{steps_text(c['paper_peak_step'])})"
         reached = {True: "yes", False: "**no**", None: "–"}[c["reached"]]
         peak = "–" if c["peak"] is None or not math.isfinite(c["peak"]) else f"{c['peak']:.3f}"
@@ -61,8 +62,8 @@ def cells_table(cells: list, continued=()) -> str:
         wall = _minutes(c["wall_s_mean"]) if c["runs_timed"] else "–"
         core = _hours(c["core_s"]) if c["runs_timed"] else "–"
         return (f"| {ALGO_LABELS.get(c['algo'], c['algo'])} | {label} | {c['seeds']} | {budget} | {peak} | "
-                f"{steps_text(c['peak_step'])} | {steps_text(c['steps_to_level']) if c['steps_to_level'] is not None else 'not reached'} | "
-                f"{paper} | {reached} | {steps_text(c['steps_to_paper']) if c['steps_to_paper'] is not None else '–'} | "
+                f"{steps_text(c['peak_step'])} | {'not reached' if c['steps_to_level'] is None else steps_text(c['steps_to_level'])} | "
+                f"{paper} | {reached} | {steps_text(c['steps_to_paper'])} | "
                 f"{seeds_r} | {wall} | {core} |")
 
     done = set()
